@@ -1,0 +1,241 @@
+"""The ``quake`` command line: one subcommand per stage, plus the demo.
+
+Every subcommand that produces something accepts ``--json`` and then prints
+exactly one JSON object on stdout describing what it wrote; human-readable
+text and progress go to stderr.  A user error prints one line naming the file
+(or option) and the problem, and exits with status 1 (2 for a malformed
+command line); nothing escapes as a traceback (set QUAKE_DEBUG=1 to see one).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import QuakeError, UsageError
+
+EXIT_ERROR = 1
+EXIT_USAGE = 2
+EXIT_INTERNAL = 70
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a bad command line in one line (exit 2)."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _add_record_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("records", nargs="+", metavar="RECORD",
+                   help="record files: K-NET/KiK-net three files or their common stem, a JMA CSV, "
+                        "PEER .AT2 files, or a CSV with columns time,NS,EW,UD")
+    p.add_argument("--format", dest="fmt", choices=["knet", "kiknet", "jma-csv", "peer-at2", "csv"],
+                   help="force the record format instead of detecting it")
+    p.add_argument("--axes", help="component of each RECORD for one-component formats (AT2), e.g. NS,EW,UD")
+    p.add_argument("--kiknet-sensor", choices=["surface", "borehole"], default="surface",
+                   help="KiK-net sensor to use when a stem has both (default: surface)")
+
+
+def _add_motion_args(p: argparse.ArgumentParser, default_window: float | None = 120.0) -> None:
+    p.add_argument("--intensity", help="target JMA intensity: a number (6.6) or a class (4, 5-, 5+, 6-, 6+, 7, "
+                                       "5弱 ...; a class aims at its middle). Default: the record's own")
+    p.add_argument("--window", type=float, default=default_window,
+                   help="seconds of strongest shaking to keep (default %(default)s; 0 = whole record)")
+    p.add_argument("--taper", type=float, default=2.0, help="cosine taper at each end, s (default %(default)s)")
+    p.add_argument("--azimuth", type=float, default=0.0,
+                   help="compass bearing of the room's +Y axis in degrees (default 0: X=east, Y=north)")
+
+
+def _load(args):
+    from .seismic.readers import load_record
+    axes = [a.strip().upper() for a in args.axes.split(",")] if args.axes else None
+    return load_record(args.records, fmt=args.fmt, axes=axes, kiknet_sensor=args.kiknet_sensor)
+
+
+def _motion_params(args, rate: float = 120.0):
+    from .seismic.motion import MotionParameters
+    window = None if (args.window is None or args.window == 0) else args.window
+    return MotionParameters(intensity=args.intensity, window_s=window, taper_s=args.taper,
+                            rate_hz=rate, azimuth_deg=args.azimuth)
+
+
+def _emit(args, payload: dict, human: str) -> None:
+    if getattr(args, "json", False):
+        sys.stdout.write(json.dumps(payload, ensure_ascii=False, allow_nan=False) + "\n")
+    else:
+        sys.stdout.write(human.rstrip("\n") + "\n")
+
+
+def _finite(x):
+    return x if (x is None or not isinstance(x, float) or math.isfinite(x)) else None
+
+
+# -- subcommands ---------------------------------------------------------------
+
+def cmd_intensity(args) -> int:
+    from .seismic.jma_intensity import class_japanese, compute_intensity, plot_intensity
+    rec = _load(args)
+    res = compute_intensity(rec)
+    payload = res.to_json()
+    payload["intensity"] = _finite(payload["intensity"])
+    payload["intensity_raw"] = _finite(payload["intensity_raw"])
+    payload["record"] = rec.describe()
+    if args.plot:
+        plot_intensity(rec, res, args.plot)
+        payload["plot"] = str(args.plot)
+    pga = ", ".join(f"{k} {v:.1f}" for k, v in res.pga_gal.items())
+    human = (f"{rec.station_code or Path(rec.source_files[0]).name}: JMA intensity {res.intensity:.1f} "
+             f"(class {res.jma_class} / {class_japanese(res.jma_class)}), raw {res.intensity_raw:.3f}\n"
+             f"  a(0.3 s) = {res.a_gal:.2f} gal; PGA (gal): {pga}; duration {res.duration_s:.1f} s"
+             + (f"\n  plot: {args.plot}" if args.plot else ""))
+    _emit(args, payload, human)
+    return 0
+
+
+def cmd_motion(args) -> int:
+    from .seismic.motion import make_motion, save_motion
+    rec = _load(args)
+    motion = make_motion(rec, _motion_params(args, args.rate))
+    npz, sidecar = save_motion(motion, args.out)
+    payload = {"motion": str(npz), "sidecar": str(sidecar), **{k: motion.info[k] for k in (
+        "scale_factor", "target_intensity", "achieved_intensity", "achieved_intensity_raw", "achieved_class",
+        "window_start_s", "window_end_s", "duration_s", "n_frames", "rate_hz", "pga_m_s2", "pgv_m_s", "pgd_m",
+        "end_displacement_m", "end_velocity_m_s")}}
+    if args.plot:
+        from .report import plot_motion
+        plot_motion(motion, args.plot)
+        payload["plot"] = str(args.plot)
+    i = motion.info
+    human = (f"wrote {npz} and {sidecar}: {i['n_frames']} frames at {i['rate_hz']:g} Hz ({i['duration_s']:.1f} s, "
+             f"window {i['window_start_s']:.2f}-{i['window_end_s']:.2f} s of the record)\n"
+             f"  scale factor {i['scale_factor']:.4g}; achieved intensity {i['achieved_intensity']:.1f} "
+             f"(class {i['achieved_class']}, raw {i['achieved_intensity_raw']:.3f})\n"
+             f"  PGA {i['pga_m_s2']:.3f} m/s², PGV {i['pgv_m_s']:.3f} m/s, PGD {i['pgd_m']:.3f} m")
+    _emit(args, payload, human)
+    return 0
+
+
+def cmd_rumble(args) -> int:
+    from .audio.ground_rumble import RumbleParameters, rumble_from_record
+    from .audio.wav import write_wav
+    rec = _load(args)
+    rp = RumbleParameters()
+    if args.level_db is not None:
+        rp.reference_dbfs = args.level_db
+    audio, fig = rumble_from_record(rec, _motion_params(args), rp)
+    out = Path(args.out)
+    if out.suffix.lower() != ".wav":
+        raise UsageError(f"{out}: the rumble is written as WAV; give a path ending in .wav")
+    write_wav(out, audio, rp.sample_rate)
+    payload = {"rumble": str(out), **{k: v for k, v in fig.items() if k not in ("parameters", "record")}}
+    if args.plot:
+        from .report import plot_rumble
+        plot_rumble(audio, rp.sample_rate, fig, args.plot)
+        payload["plot"] = str(args.plot)
+    human = (f"wrote {out}: {fig['duration_s']:.1f} s at {rp.sample_rate} Hz; loudest 3 s at "
+             f"{fig['loudest_rms_dbfs']:.1f} dBFS RMS (target {fig['target_loudest_rms_dbfs']:.1f}), "
+             f"peak {fig['peak_dbfs']:.1f} dBFS; audible band (>= 20 Hz) {fig['audible_band_loudest_rms_dbfs']:.1f} dBFS")
+    _emit(args, payload, human)
+    return 0
+
+
+def cmd_scene_check(args) -> int:
+    from .scene_model import load_scene_model
+    model = load_scene_model(args.scene)
+    payload = {"scene": str(args.scene), "objects": len(model.objects), "lights": len(model.lights),
+               "scan_spots": len(model.scan_spots), "version": model.version}
+    _emit(args, payload, f"{args.scene}: valid scene model v{model.version}: {len(model.objects)} objects, "
+                         f"{len(model.lights)} lights, {len(model.scan_spots)} scan spots")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+    summary = run_demo(Path(args.out), intensity=args.intensity, log=_log)
+    human = "\n".join([f"demo written to {args.out}:"] + [f"  {k}: {v}" for k, v in summary["files"].items()]
+                      + [f"  {summary['headline']}"])
+    _emit(args, summary, human)
+    return 0
+
+
+def _log(msg: str) -> None:
+    sys.stderr.write(msg + "\n")
+    sys.stderr.flush()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="quake", description=__doc__.split("\n\n")[0])
+    p.add_argument("--version", action="version", version=f"quake {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    s = sub.add_parser("intensity", help="JMA instrumental seismic intensity of a record")
+    _add_record_args(s)
+    s.add_argument("--plot", metavar="PNG", help="draw components, filtered vector sum and level a")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_intensity)
+
+    s = sub.add_parser("motion", help="record -> simulation motion (scaled, windowed, resampled, baseline-corrected)")
+    _add_record_args(s)
+    _add_motion_args(s)
+    s.add_argument("--rate", type=float, default=120.0, help="simulation rate in Hz, 60-480 (default %(default)s)")
+    s.add_argument("--out", required=True, metavar="NPZ", help="motion file (.npz; a .json sidecar is written beside)")
+    s.add_argument("--plot", metavar="PNG", help="draw room acceleration, velocity and displacement")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_motion)
+
+    s = sub.add_parser("rumble", help="record -> ground-rumble sound (thesis 3.5.2), 48 kHz WAV")
+    _add_record_args(s)
+    _add_motion_args(s)
+    s.add_argument("--level-db", type=float, default=None,
+                   help="loudest-3 s RMS level at intensity 4 in dBFS (default -16; 3.5 dB per intensity unit)")
+    s.add_argument("--out", required=True, metavar="WAV")
+    s.add_argument("--plot", metavar="PNG", help="draw the waveform and its spectrum")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_rumble)
+
+    s = sub.add_parser("scene-check", help="validate a scene model folder (scene.json and the files it names)")
+    s.add_argument("scene", metavar="SCENE")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_scene_check)
+
+    s = sub.add_parser("demo", help="run the main job on the bundled samples, writing plots and a report")
+    s.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")
+    s.add_argument("--intensity", default="6-", help="target intensity of the demo shaking (default %(default)s)")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except QuakeError as exc:
+        sys.stderr.write(f"quake {args.command}: error: {exc}\n")
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        sys.stderr.write(f"quake {args.command}: interrupted\n")
+        return 130
+    except BrokenPipeError:
+        return EXIT_ERROR
+    except OSError as exc:  # disk full, permission denied, missing folder ...
+        where = exc.filename if exc.filename else "output"
+        sys.stderr.write(f"quake {args.command}: error: {where}: {exc.strerror or exc}\n")
+        return EXIT_ERROR
+    except Exception as exc:  # a bug of ours: still one line, with a way to see more
+        if os.environ.get("QUAKE_DEBUG"):
+            raise
+        sys.stderr.write(f"quake {args.command}: internal error: {exc.__class__.__name__}: {exc} "
+                         "(set QUAKE_DEBUG=1 for a traceback; please report it)\n")
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

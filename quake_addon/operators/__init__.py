@@ -1,0 +1,127 @@
+"""Blender UI layer: operators, panels and properties only; each operator is a
+thin call into the layers below.  Imported by ``quake_addon.register()`` only.
+
+Like Molecular Nodes and the glTF add-on, the classes are collected in one
+``CLASSES`` tuple that :func:`register` loops over.
+"""
+from __future__ import annotations
+
+import bpy
+from bpy.props import EnumProperty, FloatProperty, PointerProperty, StringProperty
+
+from ..errors import QuakeError
+
+
+_INTENSITY_ITEMS = [(c, c, f"JMA class {c}") for c in ("3", "4", "5-", "5+", "6-", "6+", "7")]
+
+
+class QUAKE_PG_settings(bpy.types.PropertyGroup):
+    """Per-scene settings and the last results of the earthquake chain."""
+
+    record_path: StringProperty(name="Record", subtype="FILE_PATH",
+                                description="Earthquake record: K-NET/KiK-net file or stem, JMA CSV, PEER AT2, CSV")
+    target_class: EnumProperty(name="Target", items=_INTENSITY_ITEMS, default="4",
+                               description="JMA intensity class to scale the record to")
+    motion_path: StringProperty(name="Motion", subtype="FILE_PATH", default="//motion.npz",
+                                description="Where to write the simulation motion (.npz)")
+    rate_hz: FloatProperty(name="Rate", default=120.0, min=60.0, max=480.0, description="Simulation rate (Hz)")
+    last_intensity: FloatProperty(name="Intensity", default=float("nan"))
+    last_class: StringProperty(name="Class", default="")
+    last_scale_factor: FloatProperty(name="Scale", default=float("nan"))
+
+
+def _record_paths(settings) -> list[str]:
+    path = bpy.path.abspath(settings.record_path).strip()
+    if not path:
+        raise QuakeError("choose an earthquake record first")
+    return [path]
+
+
+class QUAKE_OT_record_intensity(bpy.types.Operator):
+    """Compute the JMA instrumental seismic intensity of the chosen record"""
+
+    bl_idname = "quake.record_intensity"
+    bl_label = "Compute Intensity"
+    bl_options = {"REGISTER"}
+
+    def execute(self, context):
+        from ..seismic.jma_intensity import compute_intensity
+        from ..seismic.readers import load_record
+
+        settings = context.scene.quake
+        try:
+            res = compute_intensity(load_record(_record_paths(settings)))
+        except QuakeError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        settings.last_intensity = res.intensity
+        settings.last_class = res.jma_class
+        self.report({"INFO"}, f"JMA intensity {res.intensity:.1f} (class {res.jma_class}), a = {res.a_gal:.2f} gal")
+        return {"FINISHED"}
+
+
+class QUAKE_OT_make_motion(bpy.types.Operator):
+    """Scale the record to the target intensity and write the simulation motion file"""
+
+    bl_idname = "quake.make_motion"
+    bl_label = "Make Motion"
+    bl_options = {"REGISTER"}
+
+    def execute(self, context):
+        from ..seismic.motion import MotionParameters, make_motion, save_motion
+        from ..seismic.readers import load_record
+
+        settings = context.scene.quake
+        try:
+            rec = load_record(_record_paths(settings))
+            motion = make_motion(rec, MotionParameters(intensity=settings.target_class, rate_hz=settings.rate_hz))
+            out = bpy.path.abspath(settings.motion_path)
+            save_motion(motion, out)
+        except QuakeError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        except OSError as exc:
+            self.report({"ERROR"}, f"{exc.filename or settings.motion_path}: {exc.strerror or exc}")
+            return {"CANCELLED"}
+        settings.last_intensity = motion.info["achieved_intensity"]
+        settings.last_class = motion.info["achieved_class"]
+        settings.last_scale_factor = motion.info["scale_factor"]
+        self.report({"INFO"}, f"wrote {out}: x{motion.info['scale_factor']:.3g} -> intensity "
+                              f"{motion.info['achieved_intensity']:.1f}")
+        return {"FINISHED"}
+
+
+class QUAKE_PT_earthquake(bpy.types.Panel):
+    bl_label = "Earthquake"
+    bl_idname = "QUAKE_PT_earthquake"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Quake"
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.quake
+        layout.prop(settings, "record_path")
+        layout.operator(QUAKE_OT_record_intensity.bl_idname)
+        if settings.last_class:
+            layout.label(text=f"Intensity {settings.last_intensity:.1f} (class {settings.last_class})")
+        layout.separator()
+        layout.prop(settings, "target_class")
+        layout.prop(settings, "rate_hz")
+        layout.prop(settings, "motion_path")
+        layout.operator(QUAKE_OT_make_motion.bl_idname)
+
+
+CLASSES = (QUAKE_PG_settings, QUAKE_OT_record_intensity, QUAKE_OT_make_motion, QUAKE_PT_earthquake)
+
+
+def register():
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.quake = PointerProperty(type=QUAKE_PG_settings)
+
+
+def unregister():
+    del bpy.types.Scene.quake
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,6 @@
+"""Reconstruction (thesis 3.3): scan alignment, room frame, ceiling lights, patches,
+objects with physical-stability reasoning, textured meshes and collision shapes.
+
+Pure Python (numpy/open3d/opencv/scikit-image/trimesh/xatlas); never imports bpy.
+Writes a scene model (``quake_addon.scene_model``).
+"""
