@@ -58,35 +58,62 @@ class RumbleParameters:
     fade_s: float = 0.05
 
 
-def double_integrate_fd(acc: np.ndarray, dt: float) -> np.ndarray:
-    """Displacement of each column by the frequency-domain gain -1/ω² (zero-padded, DC removed)."""
+def _centred_frame(n: int) -> tuple[int, int]:
+    """FFT length and front padding that put n samples in the middle of a frame of >= 4n."""
+    nfft = 1 << int(math.ceil(math.log2(max(4 * n, 2))))
+    return nfft, (nfft - n) // 2
+
+
+def double_integrate_fd(acc: np.ndarray, dt: float, highpass_hz: float | None = None,
+                        highpass_order: int = 4) -> np.ndarray:
+    """Displacement of each column by the frequency-domain gain -1/ω² (DC set to 0).
+
+    A finite record that does not end exactly at rest integrates, in the DFT's
+    periodic world, to a sawtooth whose jump sits at the frame boundary.  The
+    record is therefore placed in the middle of a zero-padded frame four times
+    its length, so the jump lies far from it; the optional zero-phase high-pass
+    (applied in the same frame, before cropping) then removes the sawtooth's
+    slow ramp, and the jump's short transient never reaches the record.
+    """
     acc = np.asarray(acc, dtype=np.float64)
     n = acc.shape[0]
-    nfft = 1 << int(math.ceil(math.log2(max(2 * n, 2))))
-    spec = np.fft.rfft(acc, n=nfft, axis=0)
-    omega = 2.0 * np.pi * np.fft.rfftfreq(nfft, dt)
-    gain = np.zeros_like(omega)
-    gain[1:] = -1.0 / omega[1:] ** 2
-    return np.fft.irfft(spec * gain[:, None], n=nfft, axis=0)[:n]
+    nfft, front = _centred_frame(n)
+    padded = np.zeros((nfft,) + acc.shape[1:])
+    padded[front:front + n] = acc
+    spec = np.fft.rfft(padded, axis=0)
+    f = np.fft.rfftfreq(nfft, dt)
+    gain = np.zeros_like(f)
+    gain[1:] = -1.0 / (2.0 * np.pi * f[1:]) ** 2
+    if highpass_hz is not None:
+        gain[1:] *= _butterworth_highpass_magnitude(f[1:], highpass_hz, highpass_order)
+    shape = (-1,) + (1,) * (acc.ndim - 1)
+    return np.fft.irfft(spec * gain.reshape(shape), n=nfft, axis=0)[front:front + n]
+
+
+def _butterworth_highpass_magnitude(f: np.ndarray, cutoff_hz: float, order: int) -> np.ndarray:
+    return 1.0 / np.sqrt(1.0 + (cutoff_hz / f) ** (2 * order))
 
 
 def highpass_fd(x: np.ndarray, dt: float, cutoff_hz: float, order: int) -> np.ndarray:
     """Zero-phase Butterworth high-pass applied as a magnitude in the frequency domain."""
+    x = np.asarray(x, dtype=np.float64)
     n = x.shape[0]
-    nfft = 1 << int(math.ceil(math.log2(max(2 * n, 2))))
-    spec = np.fft.rfft(x, n=nfft, axis=0)
+    nfft, front = _centred_frame(n)
+    padded = np.zeros((nfft,) + x.shape[1:])
+    padded[front:front + n] = x
+    spec = np.fft.rfft(padded, axis=0)
     f = np.fft.rfftfreq(nfft, dt)
     mag = np.zeros_like(f)
-    mag[1:] = 1.0 / np.sqrt(1.0 + (cutoff_hz / f[1:]) ** (2 * order))
+    mag[1:] = _butterworth_highpass_magnitude(f[1:], cutoff_hz, order)
     shape = (-1,) + (1,) * (x.ndim - 1)
-    return np.fft.irfft(spec * mag.reshape(shape), n=nfft, axis=0)[:n]
+    return np.fft.irfft(spec * mag.reshape(shape), n=nfft, axis=0)[front:front + n]
 
 
 def rumble_signal(acc_xyz: np.ndarray, dt: float, params: RumbleParameters | None = None) -> np.ndarray:
     """Unscaled rumble at the record's rate: summed displacement, high-passed (Eq. 3.21)."""
     p = params or RumbleParameters()
-    disp = double_integrate_fd(acc_xyz, dt)
-    return highpass_fd(disp.sum(axis=1), dt, p.highpass_hz, p.highpass_order)
+    acc = np.asarray(acc_xyz, dtype=np.float64).sum(axis=1)   # the transforms are linear: sum first
+    return double_integrate_fd(acc, dt, p.highpass_hz, p.highpass_order)
 
 
 #: First stage of the upsampling: a proper polyphase FIR up to this rate, then
@@ -179,16 +206,20 @@ def rumble_from_record(record, motion_params, params: RumbleParameters | None = 
     """Rumble for the same window, scale and axes as :func:`~quake_addon.seismic.motion.make_motion`.
 
     The acceleration is baseline-corrected first (at the record's own rate, so
-    the content up to its Nyquist frequency is kept): its displacement then
-    starts and ends at rest, and the frequency-domain double integration has no
-    step at the window ends to turn into a click.
+    the content up to its Nyquist frequency is kept) and tapered again: its
+    displacement then starts and ends at rest, and the frequency-domain double
+    integration has no step at the window ends to turn into a click.
     """
-    from ..seismic.motion import baseline_correct, prepare_window
+    from ..seismic.motion import baseline_correct, cosine_taper, prepare_window
 
     prep = prepare_window(record, motion_params)
     acc, _, _ = baseline_correct(prep.acc_xyz, prep.dt, motion_params.baseline_highpass_hz,
                                  int(motion_params.baseline_highpass_order),
                                  int(motion_params.baseline_poly_degree))
+    # The correction leaves a tiny step (~0.03 gal) at the window ends; taper it away
+    # again, or the 5 Hz high-pass turns it into a click at the end.
+    ramp = max(1, int(round(max(motion_params.taper_s, 0.5) / prep.dt)))
+    acc = acc * cosine_taper(acc.shape[0], ramp)[:, None]
     intensity = prep.target_intensity if prep.target_intensity is not None else prep.window_intensity_raw
     audio, figures = make_rumble(acc, prep.dt, params, intensity)
     figures.update({

@@ -234,7 +234,7 @@ def plot_intensity(record: QuakeRecord, result: IntensityResult, png_path) -> No
     ax.grid(alpha=0.3)
     title = record.station_code or (record.source_files[0] if record.source_files else "record")
     fig.suptitle(f"{title}: JMA instrumental intensity {result.intensity:.1f} "
-                 f"(class {result.jma_class} / {class_japanese(result.jma_class)}; raw {result.intensity_raw:.3f})")
+                 f"(class {result.jma_class}; raw {result.intensity_raw:.3f})")  # DejaVu has no CJK glyphs
     fig.tight_layout()
     with atomic_path(png_path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
