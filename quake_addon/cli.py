@@ -89,8 +89,10 @@ def cmd_intensity(args) -> int:
         plot_intensity(rec, res, args.plot)
         payload["plot"] = str(args.plot)
     pga = ", ".join(f"{k} {v:.1f}" for k, v in res.pga_gal.items())
+    jp = class_japanese(res.jma_class)
+    cls = res.jma_class + (f" / {jp}" if jp != res.jma_class else "")
     human = (f"{rec.station_code or Path(rec.source_files[0]).name}: JMA intensity {res.intensity:.1f} "
-             f"(class {res.jma_class} / {class_japanese(res.jma_class)}), raw {res.intensity_raw:.3f}\n"
+             f"(class {cls}), raw {res.intensity_raw:.3f}\n"
              f"  a(0.3 s) = {res.a_gal:.2f} gal; PGA (gal): {pga}; duration {res.duration_s:.1f} s"
              + (f"\n  plot: {args.plot}" if args.plot else ""))
     _emit(args, payload, human)
@@ -146,10 +148,12 @@ def cmd_rumble(args) -> int:
 
 def cmd_scene_check(args) -> int:
     from .scene_model import load_scene_model
+    from .scene_model.schema import VERSION
     model = load_scene_model(args.scene)
     payload = {"scene": str(args.scene), "objects": len(model.objects), "lights": len(model.lights),
-               "scan_spots": len(model.scan_spots), "version": model.version}
-    _emit(args, payload, f"{args.scene}: valid scene model v{model.version}: {len(model.objects)} objects, "
+               "scan_spots": len(model.scan_spots), "version": VERSION,
+               "total_mass_kg": model.total_mass()}
+    _emit(args, payload, f"{args.scene}: valid scene model v{VERSION}: {len(model.objects)} objects, "
                          f"{len(model.lights)} lights, {len(model.scan_spots)} scan spots")
     return 0
 
