@@ -236,7 +236,14 @@ def _set(path: str, value):
     return change
 
 
-_DELETE = object()
+class _Delete:
+    """Marker: delete the field (a stable repr keeps test ids equal across xdist workers)."""
+
+    def __repr__(self):
+        return "<delete>"
+
+
+_DELETE = _Delete()
 NAN = float("nan")
 
 INVALID_CASES = [
