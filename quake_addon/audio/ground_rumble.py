@@ -58,10 +58,24 @@ class RumbleParameters:
     fade_s: float = 0.05
 
 
-def _centred_frame(n: int) -> tuple[int, int]:
-    """FFT length and front padding that put n samples in the middle of a frame of >= 4n."""
+def _filter_centred(x: np.ndarray, dt: float, gain_of_f) -> np.ndarray:
+    """Apply a real frequency-domain gain (a function of f > 0; DC is set to 0) along axis 0.
+
+    The signal sits in the middle of a zero-padded frame at least four times
+    its length, so whatever the DFT's periodicity wraps around lands far from it.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    n = x.shape[0]
     nfft = 1 << int(math.ceil(math.log2(max(4 * n, 2))))
-    return nfft, (nfft - n) // 2
+    front = (nfft - n) // 2
+    padded = np.zeros((nfft,) + x.shape[1:])
+    padded[front:front + n] = x
+    spec = np.fft.rfft(padded, axis=0)
+    f = np.fft.rfftfreq(nfft, dt)
+    gain = np.zeros_like(f)
+    gain[1:] = gain_of_f(f[1:])
+    shape = (-1,) + (1,) * (x.ndim - 1)
+    return np.fft.irfft(spec * gain.reshape(shape), n=nfft, axis=0)[front:front + n]
 
 
 def double_integrate_fd(acc: np.ndarray, dt: float, highpass_hz: float | None = None,
@@ -75,19 +89,12 @@ def double_integrate_fd(acc: np.ndarray, dt: float, highpass_hz: float | None = 
     (applied in the same frame, before cropping) then removes the sawtooth's
     slow ramp, and the jump's short transient never reaches the record.
     """
-    acc = np.asarray(acc, dtype=np.float64)
-    n = acc.shape[0]
-    nfft, front = _centred_frame(n)
-    padded = np.zeros((nfft,) + acc.shape[1:])
-    padded[front:front + n] = acc
-    spec = np.fft.rfft(padded, axis=0)
-    f = np.fft.rfftfreq(nfft, dt)
-    gain = np.zeros_like(f)
-    gain[1:] = -1.0 / (2.0 * np.pi * f[1:]) ** 2
-    if highpass_hz is not None:
-        gain[1:] *= _butterworth_highpass_magnitude(f[1:], highpass_hz, highpass_order)
-    shape = (-1,) + (1,) * (acc.ndim - 1)
-    return np.fft.irfft(spec * gain.reshape(shape), n=nfft, axis=0)[front:front + n]
+    def gain(f):
+        g = -1.0 / (2.0 * np.pi * f) ** 2
+        if highpass_hz is not None:
+            g = g * _butterworth_highpass_magnitude(f, highpass_hz, highpass_order)
+        return g
+    return _filter_centred(acc, dt, gain)
 
 
 def _butterworth_highpass_magnitude(f: np.ndarray, cutoff_hz: float, order: int) -> np.ndarray:
@@ -96,17 +103,7 @@ def _butterworth_highpass_magnitude(f: np.ndarray, cutoff_hz: float, order: int)
 
 def highpass_fd(x: np.ndarray, dt: float, cutoff_hz: float, order: int) -> np.ndarray:
     """Zero-phase Butterworth high-pass applied as a magnitude in the frequency domain."""
-    x = np.asarray(x, dtype=np.float64)
-    n = x.shape[0]
-    nfft, front = _centred_frame(n)
-    padded = np.zeros((nfft,) + x.shape[1:])
-    padded[front:front + n] = x
-    spec = np.fft.rfft(padded, axis=0)
-    f = np.fft.rfftfreq(nfft, dt)
-    mag = np.zeros_like(f)
-    mag[1:] = _butterworth_highpass_magnitude(f[1:], cutoff_hz, order)
-    shape = (-1,) + (1,) * (x.ndim - 1)
-    return np.fft.irfft(spec * mag.reshape(shape), n=nfft, axis=0)[front:front + n]
+    return _filter_centred(x, dt, lambda f: _butterworth_highpass_magnitude(f, cutoff_hz, order))
 
 
 def rumble_signal(acc_xyz: np.ndarray, dt: float, params: RumbleParameters | None = None) -> np.ndarray:
