@@ -158,6 +158,80 @@ def cmd_scene_check(args) -> int:
     return 0
 
 
+def _parse_faults(items):
+    """--fault NAME[=VALUE] options of `quake scan --emulate` (fault injection for drills and tests)."""
+    from .scanner.emulators.dynamixel_emulator import ServoFaults
+    from .scanner.emulators.hokuyo_emulator import LRFFaults
+    lrf, servo = {}, {}
+    names = {"lrf-disconnect-after": (lrf, "disconnect_after_scans", int),
+             "lrf-corrupt-every": (lrf, "corrupt_reply_every", int),
+             "lrf-hardware-fault-after": (lrf, "hardware_fault_after_scans", int),
+             "laser-fault": (lrf, "laser_fault", bool),
+             "servo-stall-at": (servo, "stall_at_position", int),
+             "servo-overload": (servo, "overload_error", bool)}
+    for item in items or []:
+        key, _, value = item.partition("=")
+        if key not in names:
+            raise UsageError(f"--fault {item!r}: unknown fault (known: {', '.join(names)})")
+        target, field, kind = names[key]
+        try:
+            target[field] = True if kind is bool else kind(value)
+        except ValueError:
+            raise UsageError(f"--fault {item!r}: {key} needs an integer value") from None
+    return (LRFFaults(**lrf) if lrf else None), (ServoFaults(**servo) if servo else None)
+
+
+def _plan(args):
+    from .scanner.session import CapturePlan
+    if not (0 < args.turn <= 360) or abs(args.turn / 5.0 - round(args.turn / 5.0)) > 1e-9:
+        raise UsageError(f"--turn must be a multiple of 5 degrees in (0, 360], got {args.turn:g}")
+    return CapturePlan(turn_deg=args.turn)
+
+
+def cmd_world(args) -> int:
+    from .scanner.scan_jobs import run_world
+    res = run_world(args.room, Path(args.out))
+    _emit(args, res, f"wrote {res['room_spec']} and the ground-truth scene model {res['scene']}: "
+                     f"{res['objects']} objects, {res['lights']} lights, {res['scan_spots']} scan spots")
+    return 0
+
+
+def cmd_scan(args) -> int:
+    from .scanner.devices.errors import DeviceError
+    try:
+        return _cmd_scan(args)
+    except DeviceError as exc:
+        raise QuakeError(f"{exc}; every completed scanline is kept: fix the device and run the same "
+                         "command again to resume") from None
+
+
+def _cmd_scan(args) -> int:
+    from .scanner import scan_jobs
+    out = Path(args.out)
+    if args.emulate:
+        if args.lrf or args.servo or args.camera:
+            raise UsageError("--emulate drives emulated devices; leave out --lrf/--servo/--camera")
+        lrf_faults, servo_faults = _parse_faults(args.fault)
+        res = scan_jobs.run_emulated_scan(args.emulate, args.spots, out, seed=args.seed,
+                                          servo_protocol=args.servo_protocol,
+                                          lrf_faults=lrf_faults, servo_faults=servo_faults, plan=_plan(args))
+    else:
+        if not (args.lrf and args.servo and args.spot):
+            raise UsageError("a device scan needs --lrf PORT --servo PORT --spot NAME (and --camera DEV), "
+                             "or use --emulate PRESET|ROOMSPEC")
+        if args.fault:
+            raise UsageError("--fault works with --emulate only")
+        res = scan_jobs.run_device_scan(out, args.spot, args.lrf, args.servo, args.camera,
+                                        servo_protocol=args.servo_protocol, servo_id=args.servo_id,
+                                        servo_baud=args.servo_baud, plan=_plan(args))
+    lines = [f"session {res['session']}:"] + [
+        f"  {s['name']}: {s['status']}" + (f", {s['scanlines']} scanlines x {s['steps_per_scanline']} steps, "
+                                          f"{s['camera_frames']} camera frames" if s["status"] == "complete" else "")
+        for s in res["spots"]]
+    _emit(args, res, "\n".join(lines))
+    return 0
+
+
 def cmd_demo(args) -> int:
     from .demo import run_demo
     summary = run_demo(Path(args.out), intensity=args.intensity, log=_log)
@@ -207,6 +281,33 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("scene", metavar="SCENE")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_scene_check)
+
+    s = sub.add_parser("world", help="room spec or preset -> DIR/room.json + DIR/scene/ (ground-truth scene model)")
+    s.add_argument("room", metavar="PRESET|ROOMSPEC", help="office, storage, bedroom, dining, tiny, or a room-spec file")
+    s.add_argument("--out", required=True, metavar="DIR")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_world)
+
+    s = sub.add_parser("scan", help="capture scan spots into a session (emulated scanner or the real device); "
+                                    "re-run the same command to resume an interrupted scan")
+    s.add_argument("--emulate", metavar="PRESET|ROOMSPEC", help="emulate the scanner in a virtual room")
+    s.add_argument("--spots", help="with --emulate: 'auto', or 'x,y;x,y;...' in metres (default: the room spec's)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the emulated sensors' noise (default 0)")
+    s.add_argument("--fault", action="append", metavar="NAME[=N]",
+                   help="with --emulate: inject a fault (lrf-disconnect-after=N, lrf-corrupt-every=N, "
+                        "lrf-hardware-fault-after=N, laser-fault, servo-stall-at=POS, servo-overload)")
+    s.add_argument("--lrf", metavar="PORT", help="Hokuyo serial port (SCIP 2.0), e.g. /dev/ttyACM0")
+    s.add_argument("--servo", metavar="PORT", help="Dynamixel serial port, e.g. /dev/ttyUSB0")
+    s.add_argument("--servo-protocol", type=int, choices=[1, 2], default=1)
+    s.add_argument("--servo-id", type=int, default=1)
+    s.add_argument("--servo-baud", type=int, default=1_000_000)
+    s.add_argument("--camera", metavar="DEV", help="OpenCV camera: device index or path")
+    s.add_argument("--spot", metavar="NAME", help="device scan: name of this scan spot")
+    s.add_argument("--turn", type=float, default=360.0,
+                   help="degrees of head rotation per spot (default 360, as the thesis; smaller for quick checks)")
+    s.add_argument("--out", required=True, metavar="SESSION")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_scan)
 
     s = sub.add_parser("demo", help="run the main job on the bundled samples, writing plots and a report")
     s.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")

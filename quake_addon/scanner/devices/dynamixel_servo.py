@@ -338,7 +338,7 @@ class DynamixelServo:
                                               f"{pos} (goal {position}): no progress for "
                                               f"{stall_s:g} s", position=pos, goal=position)
             if now - t0 > timeout_s:
-                raise ServoStalled(self.port, f"servo ID {self.dxl_id} did not reach {position} "
+                raise ServoStalled(self.port, f"servo ID {self.dxl_id} stalled or too slow: did not reach {position} "
                                               f"within {timeout_s:g} s (at {pos})",
                                    position=pos, goal=position)
             time.sleep(poll_s)
