@@ -232,6 +232,11 @@ def _cmd_scan(args) -> int:
     return 0
 
 
+def cmd_build(args) -> int:
+    from .blender.experience import run_cli
+    return run_cli(args, prog="quake build")
+
+
 def cmd_demo(args) -> int:
     from .demo import run_demo
     summary = run_demo(Path(args.out), intensity=args.intensity, log=_log)
@@ -308,6 +313,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, metavar="SESSION")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_scan)
+
+    from .blender.experience import add_build_arguments   # bpy is imported only when `build` runs
+    s = sub.add_parser("build", help="scene model + record -> experience: simulation, sound, viewer, "
+                                     "stereo frames, glTF (thesis 3.6)")
+    add_build_arguments(s)
+    s.set_defaults(func=cmd_build)
 
     s = sub.add_parser("demo", help="run the main job on the bundled samples, writing plots and a report")
     s.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")

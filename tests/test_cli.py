@@ -153,3 +153,13 @@ def test_scene_check(capsys, tmp_path):
     (folder / "scene.json").write_text('{"format": "quake-scene-model", "version": 1,')
     code, out, err = run(["scene-check", str(folder)], capsys)
     assert code == 1 and "scene.json" in err and err.count("\n") == 1
+
+
+def test_build_help_does_not_load_bpy():
+    code = ("import sys, io, contextlib\nfrom quake_addon.cli import main\n"
+            "buf = io.StringIO()\n"
+            "with contextlib.redirect_stdout(buf):\n"
+            "    try:\n        main(['build', '--help'])\n    except SystemExit as e:\n        assert e.code == 0\n"
+            "assert '--quake' in buf.getvalue() and 'bpy' not in sys.modules")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
