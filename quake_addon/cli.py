@@ -66,7 +66,8 @@ def _motion_params(args, rate: float = 120.0):
 
 def _emit(args, payload: dict, human: str) -> None:
     if getattr(args, "json", False):
-        sys.stdout.write(json.dumps(payload, ensure_ascii=False, allow_nan=False) + "\n")
+        from .atomic import json_safe
+        sys.stdout.write(json.dumps(json_safe(payload), ensure_ascii=False, allow_nan=False) + "\n")
     else:
         sys.stdout.write(human.rstrip("\n") + "\n")
 
@@ -239,7 +240,16 @@ def cmd_build(args) -> int:
 
 def cmd_demo(args) -> int:
     from .demo import run_demo
-    summary = run_demo(Path(args.out), intensity=args.intensity, log=_log)
+    # Blender prints render and exporter messages on file descriptor 1: keep stdout for our result
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        summary = run_demo(Path(args.out), intensity=args.intensity, log=_log)
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
     human = "\n".join([f"demo written to {args.out}:"] + [f"  {k}: {v}" for k, v in summary["files"].items()]
                       + [f"  {summary['headline']}"])
     _emit(args, summary, human)

@@ -1,17 +1,24 @@
-"""The main job on the bundled samples: the earthquake input chain end to end.
+"""The main job on the bundled samples, end to end, with a report for people.
 
-Record (JMA's worked-example record of the 2000 Tottori-ken Seibu earthquake at
-Yonago, and a K-NET record) -> JMA intensity -> simulation motion scaled to a
-requested intensity -> ground-rumble sound; every step writes its artifact and
-a picture, and ``report.html`` puts them on one page.  Later stages (scanning,
-reconstruction, Blender) extend this job as they land.
+1. Earthquake chain: record (JMA's worked-example record of the 2000
+   Tottori-ken Seibu earthquake at Yonago, and a K-NET record) -> JMA
+   intensity -> simulation motion scaled to the requested intensity ->
+   ground-rumble sound.
+2. Scanning: a virtual office (ground-truth scene model) and a short
+   emulated scan through the real drivers on pseudo-terminals.
+3. Preprocessing of that scan: panorama, filtered range grid, normals, cloud.
+4. The experience: the office shaken in Blender's Bullet (room as an
+   accelerated frame), impacts and collision sounds, mixed audio, viewer,
+   stereo preview frames and video, glTF, and what moved or toppled.
+Every step writes its artifacts and pictures; ``report.html`` shows them.
+Reconstruction (scan -> scene model) replaces the ground truth in step 4 once it lands.
 """
 from __future__ import annotations
 
 import time
 from pathlib import Path
 
-from .atomic import write_json_atomic
+from .atomic import json_safe, write_json_atomic
 from .errors import QuakeError
 
 SAMPLES = Path(__file__).resolve().parent.parent / "samples"
@@ -33,7 +40,7 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
         raise QuakeError("bundled sample record missing (is this a complete clone?)", DEMO_RECORD)
     out.mkdir(parents=True, exist_ok=True)
     timings = {}
-    steps = 6
+    steps = 10
 
     def step(i, text):
         log(f"[{i}/{steps}] {text}")
@@ -74,7 +81,27 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
     write_wav(out / "rumble.wav", audio, rp.sample_rate)
     plot_rumble(audio, rp.sample_rate, fig, out / "rumble.png")
 
-    step(6, "report")
+    step(6, "virtual office room and its ground-truth scene model")
+    from .scanner.scan_jobs import run_emulated_scan, run_world
+    from .scanner.session import CapturePlan
+    world = run_world("office", out / "office")
+    step(7, "emulated scan (tiny room, one spot, 90° turn) through the real drivers on ptys")
+    t = time.perf_counter()
+    scan = run_emulated_scan("tiny", "1.2,1.0", out / "scan_session", plan=CapturePlan(turn_deg=90.0))
+    timings["scan_90deg_s"] = time.perf_counter() - t
+    step(8, "preprocessing the scan: panorama, trilateral filter, normals, point cloud")
+    from .scanner.preprocess.pipeline import preprocess_session
+    t = time.perf_counter()
+    pre = preprocess_session(out / "scan_session", out / "clouds", progress=log)
+    timings["preprocess_s"] = time.perf_counter() - t
+    step(9, f"experience: the office shaken at intensity {intensity} for 20 s, stereo preview frames")
+    from .blender.experience import build_experience
+    t = time.perf_counter()
+    exp = build_experience(world["scene"], [str(DEMO_RECORD)], intensity=intensity, duration_s=20.0,
+                           render="preview", frames=(1, 24), out_dir=out / "experience", progress=log)
+    timings["experience_s"] = time.perf_counter() - t
+
+    step(10, "report")
     mi = motion.info
     headline = (f"{rec.station_name or rec.station_code}: intensity {res.intensity:.1f} "
                 f"(JMA publishes {JMA_PUBLISHED['intensity']}), a = {res.a_gal:.2f} gal "
@@ -91,14 +118,29 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
         "motion": {k: v for k, v in mi.items() if k not in ("record",)},
         "rumble": {k: v for k, v in fig.items() if k not in ("record", "parameters")},
         "timings_s": timings,
+        "world": world,
+        "scan": scan,
+        "preprocess": pre,
+        "experience": {k: exp.get(k) for k in ("quake", "rest_max_displacement_mm", "counts", "impacts",
+                                              "sounds_played", "viewer", "render")},
         "files": {
             "intensity_plot": str(out / "intensity.png"),
             "intensity_plot_knet": str(out / "intensity_knet.png"),
             "motion": str(npz), "motion_sidecar": str(sidecar), "motion_plot": str(out / "motion.png"),
             "rumble": str(out / "rumble.wav"), "rumble_plot": str(out / "rumble.png"),
             "report": str(out / "report.html"), "summary": str(out / "summary.json"),
+            "office_scene": world["scene"], "scan_session": str(out / "scan_session"),
+            "clouds": str(out / "clouds"), "experience": str(out / "experience"),
         },
     }
+    outcome_rows = "".join(
+        f"<tr><td style='text-align:left'>{o['id']}</td><td>{o['max_displacement_m'] * 100:.1f}</td>"
+        f"<td>{'yes' if o['slid'] else ''}</td><td>{'yes' if o['toppled'] else ''}</td>"
+        f"<td>{'yes' if o['fell'] else ''}</td></tr>" for o in exp.get("objects", []))
+    frames = sorted((out / "experience" / "frames").rglob("frame_*.png"))
+    spot_dirs = sorted(p for p in (out / "clouds").iterdir() if p.is_dir())
+    pre_images = [str(p.relative_to(out)) for d in spot_dirs for p in (d / "panorama.png", d / "normals.png")
+                  if p.exists()]
     rows = "".join(f"<tr><td>{c['class']} ({c['japanese']})</td><td>{c['target']:.2f}</td>"
                    f"<td>{c['scale_factor']:.3g}</td></tr>" for c in classes)
     sections = [
@@ -117,9 +159,24 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
          f"<p><audio controls src='rumble.wav'></audio></p><p>Loudest 3 s at {fig['loudest_rms_dbfs']:.1f} dBFS RMS, "
          f"peak {fig['peak_dbfs']:.1f} dBFS, audible band (&ge; 20 Hz) {fig['audible_band_loudest_rms_dbfs']:.1f} dBFS.</p>",
          ["rumble.png"]),
+        ("Scanning and preprocessing",
+         f"<p>Virtual office: {world['objects']} objects, {world['lights']} lights, {world['scan_spots']} scan "
+         f"spots. Emulated scan: " + ", ".join(f"{s['name']} {s.get('scanlines')} scanlines x "
+                                            f"{s.get('steps_per_scanline')} steps, {s.get('camera_frames')} frames"
+                                            for s in scan["spots"]) + ". Panorama and normals of the spot:</p>",
+         pre_images),
+        ("What the earthquake did",
+         f"<p>{exp.get('counts')}; {exp.get('impacts')} impacts, {exp.get('sounds_played')} sounds played; "
+         f"rest check before shaking: worst {exp.get('rest_max_displacement_mm', 0):.2f} mm. "
+         f"<a href='experience/experience.glb'>experience.glb</a>, <a href='experience/audio.wav'>audio.wav</a>, "
+         f"<a href='experience/preview.mp4'>preview.mp4</a>.</p>"
+         "<table><tr><th>object</th><th>max move (cm)</th><th>slid</th><th>toppled</th><th>fell</th></tr>"
+         + outcome_rows + "</table>",
+         [str(frames[len(frames) // 2].relative_to(out))] if frames else []),
     ]
-    write_html_report(out / "report.html", "Earthquake chain demo", sections,
-                      {k: summary[k] for k in ("intensity", "motion", "rumble", "timings_s")})
+    write_html_report(out / "report.html", "Quake Room demo", sections,
+                      json_safe({k: summary[k] for k in ("intensity", "motion", "rumble", "timings_s")}))
+    summary = json_safe(summary)
     write_json_atomic(out / "summary.json", summary)
     log(f"done in {time.perf_counter() - t0:.1f} s: open {out / 'report.html'}")
     return summary

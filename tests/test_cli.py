@@ -136,9 +136,12 @@ def test_demo(capsys, tmp_path):
         assert Path(path).exists(), key
     assert s["intensity"]["intensity"] == 5.1
     assert s["motion"]["achieved_class"] == "6-"
-    assert "[6/6]" in err                                  # progress went to stderr
+    assert "[10/10]" in err                                # progress went to stderr
     html = (tmp_path / "demo" / "report.html").read_text()
-    assert "motion.png" in html and "rumble.wav" in html
+    assert "motion.png" in html and "rumble.wav" in html and "panorama.png" in html and "frame_" in html
+    assert s["experience"]["counts"]["objects"] >= 12 and s["experience"]["impacts"] is not None
+    assert s["scan"]["spots"][0]["scanlines"] == 180 and s["scan"]["spots"][0]["camera_frames"] == 18
+    assert (tmp_path / "demo" / "experience" / "experience.glb").stat().st_size > 10000
 
 
 def test_scene_check(capsys, tmp_path):

@@ -37,6 +37,13 @@ from .scene_build import ANGULAR_DAMPING, COLLISION_MARGIN_M, LINEAR_DAMPING, bu
 SUMMARY_FORMAT = "quake-build-summary"
 SUMMARY_VERSION = 1
 REST_TARGET_MM = 1.0
+# Solver iterations are multiplied by REST_ITERATION_FACTOR (up to REST_MAX_ITERATIONS) while the 10 s rest check
+# fails.  Measured on `quake world office` (10 s of plain gravity after a 2 s settle, 120 Hz): 100 iterations
+# 4.38 mm (desk_2, four 5 cm legs; chairs 2.8-3.3 mm), 200 iterations 0.55 mm, 300 0.60 mm; 4 substeps x 100
+# still 4.1 mm.  A longer settle does not help: the creep is not a late settling but a slow walk that starts
+# after 2-4 s and grows (desk_2: 0.04 mm at 4 s, 1.3 mm at 8 s, 3.8 mm at 12 s with 100 iterations).
+REST_ITERATION_FACTOR = 2
+REST_MAX_ITERATIONS = 400
 FILES = {"blend": "experience.blend", "glb": "experience.glb", "trajectories": "trajectories.npz",
          "summary": "summary.json"}
 
@@ -59,7 +66,7 @@ def save_blend(path) -> Path:
 
 def run_build(scene_folder, motion_npz, out_dir, *, fps: int = 60, substeps: int = 2, solver_iterations: int = 100,
               settle_s: float = 2.0, stability_s: float = 10.0, duration_s: float | None = None,
-              lead_in_s: float = 1.0, camera: bool = True, reset: bool = True, progress=print) -> dict:
+              lead_in_s: float = 1.0, auto_iterations: bool = True, camera: bool = True, reset: bool = True, progress=print) -> dict:
     """Build, settle, check rest, shake, record and export one experience; return the summary dict.
 
     Args:
@@ -70,6 +77,10 @@ def run_build(scene_folder, motion_npz, out_dir, *, fps: int = 60, substeps: int
             fps x substeps (default 120 Hz); the motion is applied per frame
             (physics module docstring).
         settle_s: plain gravity first, so scanned poses come to rest.
+        auto_iterations: when the rest check fails, rerun settle + check with
+            the solver iterations doubled (up to REST_MAX_ITERATIONS) and shake
+            with the count that passed; ``simulation.solver_iterations`` is the
+            count used, ``solver_iterations_requested`` / ``rest_attempts`` the history.
         stability_s: more plain gravity; the worst displacement of any
             object point in it is ``rest_max_displacement_mm`` (target < 1 mm).
         duration_s: shake only the first ``duration_s`` of the motion
@@ -132,30 +143,62 @@ def run_build(scene_folder, motion_npz, out_dir, *, fps: int = 60, substeps: int
         f"{len(model.lights)} lights")
 
     tl = Timeline.make(settings, len(accel))
-    setup_world(scene, settings, tl)
+    rbw = setup_world(scene, settings, tl)
     table = gravity_table(tl, accel)
     say(f"simulate: {tl.n_frames} frames at {fps} fps x {substeps} substeps = {settings.sim_rate_hz:g} Hz "
         f"(settle {tl.settle_frames}, stability {tl.stability_frames}, shake {tl.shake_frames})")
     phases = [("settle", tl.frame_start, tl.settle_end), ("stability", tl.settle_end + 1, tl.shake_start),
               ("shake", tl.shake_start + 1, tl.frame_end)]
     phases = [p for p in phases if p[2] >= p[1]]
+    rest_phases = [p for p in phases if p[0] != "shake"]
+    shake_phases = [p for p in phases if p[0] == "shake"]
+
+    def rest_check(rec_rest):
+        rows = rec_rest.rows(tl.settle_end, tl.shake_start)
+        mm = [1000.0 * recording.max_point_displacement(rec_rest.positions[rows, o], rec_rest.quaternions[rows, o],
+                                                        points[o]) if dynamic[o] else 0.0 for o in range(len(ids))]
+        return mm, max(mm, default=0.0)
+
+    # Settle + no-excitation check, escalating the solver iterations while the check fails (REST_ITERATION_STEPS):
+    # the creep at rest is Bullet's unconverged sequential-impulse solver on multi-contact bodies (four-legged
+    # desks and chairs: 16 contact points on one compound), and it is there during the shaking too.
     t_sim = time.perf_counter()
+    iters = int(settings.solver_iterations)
+    rest_attempts = []
+    probe_wall = 0.0
     with GravityDriver(scene, table):
-        rec = recording.step_and_record(scene, objs, tl.frame_start, tl.frame_end, phases=phases,
-                                        progress=say, object_ids=ids)
+        while True:
+            rbw.solver_iterations = iters          # RNA update marks the point cache outdated: a fresh start
+            rec_rest = recording.step_and_record(scene, objs, tl.frame_start, tl.shake_start, phases=rest_phases,
+                                                 progress=say, object_ids=ids)
+            rest_mm, rest_max = rest_check(rec_rest)
+            rest_attempts.append({"solver_iterations": iters, "rest_max_displacement_mm": rest_max})
+            if rest_max < REST_TARGET_MM or not auto_iterations or iters >= REST_MAX_ITERATIONS:
+                break
+            probe_wall += rec_rest.wall_s
+            new_iters = min(REST_MAX_ITERATIONS, iters * REST_ITERATION_FACTOR)
+            say(f"rest check: {rest_max:.3f} mm with {iters} solver iterations, retrying with {new_iters}")
+            iters = new_iters
+        if shake_phases:
+            rec_shake = recording.step_and_record(scene, objs, tl.shake_start + 1, tl.frame_end, phases=shake_phases,
+                                                  progress=say, object_ids=ids)
+            rec = recording.Recording(
+                frames=np.concatenate([rec_rest.frames, rec_shake.frames]),
+                positions=np.concatenate([rec_rest.positions, rec_shake.positions]),
+                quaternions=recording.make_continuous(np.concatenate([rec_rest.quaternions, rec_shake.quaternions])),
+                object_ids=ids, wall_s=rec_rest.wall_s + rec_shake.wall_s,
+                phase_wall_s={**rec_rest.phase_wall_s, **rec_shake.phase_wall_s})
+        else:
+            rec = rec_rest
+    rec.phase_wall_s["rest_retries"] = probe_wall
+    settings.solver_iterations = iters
     sim_wall = time.perf_counter() - t_sim
     sim_seconds = (tl.n_frames - 1) / fps
 
-    # rest check: stability window relative to its first frame
-    rows = rec.rows(tl.settle_end, tl.shake_start)
-    rest_mm = []
-    for o in range(len(ids)):
-        rest_mm.append(1000.0 * recording.max_point_displacement(rec.positions[rows, o], rec.quaternions[rows, o],
-                                                                 points[o]) if dynamic[o] else 0.0)
-    rest_max = max(rest_mm, default=0.0)
     worst = ids[int(np.argmax(rest_mm))] if rest_mm and rest_max > 0 else None
     say(f"rest check: worst displacement {rest_max:.3f} mm over {stability_s:g} s"
-        + (f" ({worst})" if worst else "") + (" ok" if rest_max < REST_TARGET_MM else " ABOVE 1 mm"))
+        + (f" ({worst})" if worst else "") + f", {iters} solver iterations"
+        + (" ok" if rest_max < REST_TARGET_MM else " ABOVE 1 mm"))
 
     # outcomes of the shaking, from the settled pose
     srows = rec.rows(tl.shake_start, tl.frame_end)
@@ -220,6 +263,7 @@ def run_build(scene_folder, motion_npz, out_dir, *, fps: int = 60, substeps: int
         "scene": str(scene_folder), "motion": str(motion_npz),
         "quake": quake,
         "simulation": dict(settings.to_dict(), collision_margin_m=COLLISION_MARGIN_M,
+                           solver_iterations_requested=int(solver_iterations), rest_attempts=rest_attempts,
                            damping={"linear": LINEAR_DAMPING, "angular": ANGULAR_DAMPING},
                            timeline=tl.to_dict(), simulated_s=sim_seconds,
                            wall_s={"simulate": sim_wall, **rec.phase_wall_s, "bake": bake_wall, "export_glb": glb_wall,
