@@ -233,6 +233,19 @@ def _cmd_scan(args) -> int:
     return 0
 
 
+def cmd_preprocess(args) -> int:
+    from .scanner.preprocess.pipeline import preprocess_session
+    spots = [x.strip() for x in args.spots.split(",") if x.strip()] if args.spots else None
+    res = preprocess_session(Path(args.session), Path(args.out), spots, panorama_height=args.panorama_height,
+                             force=args.force, progress=_log)
+    lines = [f"preprocessed {args.session} into {args.out}:"]
+    for sp in res.get("spots") or []:
+        state = "unchanged, skipped" if sp.get("skipped") else f"{sp.get('seconds', 0):.1f} s"
+        lines.append(f"  {sp.get('spot')}: {sp.get('points')} points ({state})")
+    _emit(args, res, "\n".join(lines))
+    return 0
+
+
 def cmd_build(args) -> int:
     from .blender.experience import run_cli
     return run_cli(args, prog="quake build")
@@ -323,6 +336,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, metavar="SESSION")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_scan)
+
+    s = sub.add_parser("preprocess", help="scan session -> per spot: panorama, filtered range grid, normals, "
+                                          "point cloud (thesis 3.2.2-3.2.3); skips spots whose inputs did not change")
+    s.add_argument("session", metavar="SESSION")
+    s.add_argument("--spots", help="comma-separated spot names (default: every complete spot)")
+    s.add_argument("--panorama-height", type=int, default=1024, help="equirectangular height (width = 2x)")
+    s.add_argument("--force", action="store_true", help="redo spots even if their inputs did not change")
+    s.add_argument("--out", required=True, metavar="CLOUDS")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_preprocess)
 
     from .blender.experience import add_build_arguments   # bpy is imported only when `build` runs
     s = sub.add_parser("build", help="scene model + record -> experience: simulation, sound, viewer, "
