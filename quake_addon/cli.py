@@ -254,11 +254,14 @@ def cmd_build(args) -> int:
 def cmd_demo(args) -> int:
     from .demo import run_demo
     # Blender prints render and exporter messages on file descriptor 1: keep stdout for our result
+    # (at C level, fd 1, and from Python through sys.stdout, e.g. the glTF add-on's log)
+    import contextlib
     sys.stdout.flush()
     saved = os.dup(1)
     os.dup2(2, 1)
     try:
-        summary = run_demo(Path(args.out), intensity=args.intensity, log=_log)
+        with contextlib.redirect_stdout(sys.stderr):
+            summary = run_demo(Path(args.out), intensity=args.intensity, log=_log)
     finally:
         sys.stdout.flush()
         os.dup2(saved, 1)
