@@ -21,6 +21,8 @@ done
 PY="$(command -v python3.11 || true)"
 if [ -z "$PY" ] && [ -x /usr/bin/python3.11 ]; then PY=/usr/bin/python3.11; fi
 if [ -z "$PY" ]; then missing+=(python3.11 python3.11-venv); fi
+# node + npm run the Khronos glTF Validator in the tests
+if ! command -v node >/dev/null || ! command -v npm >/dev/null; then missing+=(nodejs npm); fi
 if [ "${#missing[@]}" -gt 0 ]; then
   echo "setup: installing Debian packages: ${missing[*]}" >&2
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
@@ -29,8 +31,19 @@ if [ "${#missing[@]}" -gt 0 ]; then
   PY="$(command -v python3.11 || echo /usr/bin/python3.11)"
 fi
 
+GLTF_VALIDATOR="gltf-validator@2.0.0-dev.3.10"
+install_validator() {
+  # pinned Khronos glTF Validator (npm) in .venv/node, used by the tests through QUAKE_GLTF_VALIDATOR_DIR
+  if [ ! -f .venv/node/.installed ] || [ "$(cat .venv/node/.installed)" != "$GLTF_VALIDATOR" ]; then
+    echo "setup: installing $GLTF_VALIDATOR into .venv/node" >&2
+    npm install --silent --no-audit --no-fund --prefix .venv/node "$GLTF_VALIDATOR" >/dev/null
+    echo "$GLTF_VALIDATOR" > .venv/node/.installed
+  fi
+}
+
 stamp_now="$(cat requirements/lock.txt pyproject.toml | sha256sum | cut -d' ' -f1) $("$PY" -c 'import sys;print(sys.version.split()[0])')"
 if [ -x .venv/bin/python ] && [ -f .venv/.setup-stamp ] && [ "$(cat .venv/.setup-stamp)" = "$stamp_now" ]; then
+  install_validator
   exit 0
 fi
 echo "setup: creating .venv with $("$PY" --version) (pinned packages, about a minute)" >&2
@@ -45,4 +58,5 @@ sed -i "s#$(pwd)/.venv.partial#$(pwd)/.venv#g" .venv/bin/* 2>/dev/null || true
 .venv/bin/python -c "import bpy, numpy, scipy, open3d, cv2, soundfile; import quake_addon" \
   || { echo "setup: the environment in .venv does not import; see the messages above" >&2; exit 1; }
 echo "$stamp_now" > .venv/.setup-stamp
+install_validator
 echo "setup: .venv ready" >&2

@@ -3,4 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+export QUAKE_GLTF_VALIDATOR_DIR="$PWD/.venv/node"
 exec .venv/bin/python -m pytest -n 2 -p no:cacheprovider "$@"

@@ -58,6 +58,8 @@ def validator_dir() -> Path:
     if (where / "node_modules" / "gltf-validator").is_dir() and shutil.which("node"):
         return where
     if not (shutil.which("node") and shutil.which("npm")):
+        if os.environ.get("CI"):      # scripts/setup.sh installs node and the validator: CI must have them
+            pytest.fail("node/npm missing although scripts/setup.sh installs them")
         pytest.skip("node/npm not available for the glTF validator")
     where.mkdir(parents=True, exist_ok=True)
     r = subprocess.run(["npm", "install", "--prefix", str(where), f"gltf-validator@{VALIDATOR_VERSION}"],
