@@ -73,3 +73,32 @@ def test_extension_builds_validates_and_installs(tmp_path):
     """, tmp_path)
     assert out["enabled"] == ["bl_ext.user_default.quake_addon"]
     assert out["r"] == ["FINISHED"] and out["i"] == pytest.approx(5.1)
+
+
+def test_artist_round_trip_through_operators(tmp_path):
+    """Load a scene model with the add-on, move an object and change a mass, write back: scene.json changes."""
+    from quake_addon.scene_model import load_scene_model, save_scene_model
+    from test_scene_model import build_model
+    folder = tmp_path / "scene"
+    save_scene_model(build_model(folder), folder)
+    before = load_scene_model(folder)
+    first = before.objects[0].id
+    out = run_blender_python(f"""
+        import json, bpy
+        import quake_addon
+        quake_addon.register()
+        bpy.ops.wm.read_homefile(use_empty=True)
+        quake_addon.register() if not hasattr(bpy.types.Scene, "quake") else None
+        bpy.context.scene.quake.scene_path = {str(folder)!r}
+        r1 = bpy.ops.quake.load_scene_model()
+        ob = [o for o in bpy.data.objects if o.get("quake_id") == {first!r} and o.get("quake_role") == "object"][0]
+        ob.location.x += 0.5
+        ob.rigid_body.mass = 42.0
+        r2 = bpy.ops.quake.write_back_scene_model()
+        print("RESULT " + json.dumps(dict(r1=list(r1), r2=list(r2))))
+    """, tmp_path)
+    assert out == {"r1": ["FINISHED"], "r2": ["FINISHED"]}
+    after = load_scene_model(folder)
+    a, b = before.object_by_id(first), after.object_by_id(first)
+    assert b.mass == pytest.approx(42.0)
+    assert b.pose.location[0] == pytest.approx(a.pose.location[0] + 0.5, abs=1e-4)

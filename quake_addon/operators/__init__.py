@@ -28,6 +28,8 @@ class QUAKE_PG_settings(bpy.types.PropertyGroup):
     last_intensity: FloatProperty(name="Intensity", default=float("nan"))
     last_class: StringProperty(name="Class", default="")
     last_scale_factor: FloatProperty(name="Scale", default=float("nan"))
+    scene_path: StringProperty(name="Scene Model", subtype="DIR_PATH",
+                               description="Scene-model folder (scene.json + meshes) to load and write back")
 
 
 def _record_paths(settings) -> list[str]:
@@ -91,6 +93,53 @@ class QUAKE_OT_make_motion(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class QUAKE_OT_load_scene_model(bpy.types.Operator):
+    """Build the rigid-body scene of a scene-model folder in the current (empty) scene"""
+
+    bl_idname = "quake.load_scene_model"
+    bl_label = "Load Scene Model"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from ..blender.scene_build import build_scene
+        from ..scene_model import load_scene_model
+
+        folder = bpy.path.abspath(context.scene.quake.scene_path).strip()
+        try:
+            if not folder:
+                raise QuakeError("choose a scene-model folder first")
+            model = load_scene_model(folder)
+            built = build_scene(model, folder, reset=False)
+        except QuakeError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"built {len(built['objects'])} objects and {len(built['lights'])} lights from {folder}")
+        return {"FINISHED"}
+
+
+class QUAKE_OT_write_back_scene_model(bpy.types.Operator):
+    """Write the edits made in Blender (poses, masses, friction, deleted objects, lights) back to the scene model"""
+
+    bl_idname = "quake.write_back_scene_model"
+    bl_label = "Write Back to Scene Model"
+    bl_options = {"REGISTER"}
+
+    def execute(self, context):
+        from ..blender.scene_build import write_back
+        from ..scene_model import load_scene_model
+
+        folder = bpy.path.abspath(context.scene.quake.scene_path).strip()
+        try:
+            if not folder:
+                raise QuakeError("choose the scene-model folder the scene was loaded from")
+            model = write_back(load_scene_model(folder), folder, save=True)
+        except QuakeError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"wrote {folder}: {len(model.objects)} objects, {len(model.lights)} lights")
+        return {"FINISHED"}
+
+
 class QUAKE_PT_earthquake(bpy.types.Panel):
     bl_label = "Earthquake"
     bl_idname = "QUAKE_PT_earthquake"
@@ -110,9 +159,15 @@ class QUAKE_PT_earthquake(bpy.types.Panel):
         layout.prop(settings, "rate_hz")
         layout.prop(settings, "motion_path")
         layout.operator(QUAKE_OT_make_motion.bl_idname)
+        layout.separator()
+        layout.prop(settings, "scene_path")
+        row = layout.row()
+        row.operator(QUAKE_OT_load_scene_model.bl_idname)
+        row.operator(QUAKE_OT_write_back_scene_model.bl_idname)
 
 
-CLASSES = (QUAKE_PG_settings, QUAKE_OT_record_intensity, QUAKE_OT_make_motion, QUAKE_PT_earthquake)
+CLASSES = (QUAKE_PG_settings, QUAKE_OT_record_intensity, QUAKE_OT_make_motion, QUAKE_OT_load_scene_model,
+           QUAKE_OT_write_back_scene_model, QUAKE_PT_earthquake)
 
 
 def register():
