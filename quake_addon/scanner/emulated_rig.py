@@ -112,7 +112,8 @@ class EmulatedScanner:
 
 
 LRF_BATCH = 40
-CAMERA_LOOKAHEAD = 2
+CAMERA_LOOKAHEAD = 3
+CAMERA_WORKERS = 2        # numpy and Embree release the GIL: two renders can use both cores
 
 
 class PrefetchingCamera:
@@ -126,7 +127,7 @@ class PrefetchingCamera:
     def __init__(self, virtual, rig: EmulatedScanner):
         self.virtual = virtual
         self.rig = rig
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="virtual-camera")
+        self._pool = ThreadPoolExecutor(max_workers=CAMERA_WORKERS, thread_name_prefix="virtual-camera")
         self._pending: dict[int, object] = {}
         self._frame_positions = [(rig.zero_position + int(round(f * 5.0 / 360.0 * 4096))) % 4096 for f in range(72)]
 
