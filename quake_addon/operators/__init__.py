@@ -39,105 +39,99 @@ def _record_paths(settings) -> list[str]:
     return [path]
 
 
-class QUAKE_OT_record_intensity(bpy.types.Operator):
-    """Compute the JMA instrumental seismic intensity of the chosen record"""
+class _QuakeOperator:
+    """Mixin: ``run(context)`` does the work and returns the info line; user errors
+    (QuakeError, OSError) become one ERROR report instead of a traceback."""
 
-    bl_idname = "quake.record_intensity"
-    bl_label = "Compute Intensity"
     bl_options = {"REGISTER"}
 
     def execute(self, context):
-        from ..seismic.jma_intensity import compute_intensity
-        from ..seismic.readers import load_record
-
-        settings = context.scene.quake
         try:
-            res = compute_intensity(load_record(_record_paths(settings)))
-        except QuakeError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        settings.last_intensity = res.intensity
-        settings.last_class = res.jma_class
-        self.report({"INFO"}, f"JMA intensity {res.intensity:.1f} (class {res.jma_class}), a = {res.a_gal:.2f} gal")
-        return {"FINISHED"}
-
-
-class QUAKE_OT_make_motion(bpy.types.Operator):
-    """Scale the record to the target intensity and write the simulation motion file"""
-
-    bl_idname = "quake.make_motion"
-    bl_label = "Make Motion"
-    bl_options = {"REGISTER"}
-
-    def execute(self, context):
-        from ..seismic.motion import MotionParameters, make_motion, save_motion
-        from ..seismic.readers import load_record
-
-        settings = context.scene.quake
-        try:
-            rec = load_record(_record_paths(settings))
-            motion = make_motion(rec, MotionParameters(intensity=settings.target_class, rate_hz=settings.rate_hz))
-            out = bpy.path.abspath(settings.motion_path)
-            save_motion(motion, out)
+            message = self.run(context)
         except QuakeError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         except OSError as exc:
-            self.report({"ERROR"}, f"{exc.filename or settings.motion_path}: {exc.strerror or exc}")
+            self.report({"ERROR"}, f"{exc.filename or 'file'}: {exc.strerror or exc}")
             return {"CANCELLED"}
-        settings.last_intensity = motion.info["achieved_intensity"]
-        settings.last_class = motion.info["achieved_class"]
-        settings.last_scale_factor = motion.info["scale_factor"]
-        self.report({"INFO"}, f"wrote {out}: x{motion.info['scale_factor']:.3g} -> intensity "
-                              f"{motion.info['achieved_intensity']:.1f}")
+        self.report({"INFO"}, message)
         return {"FINISHED"}
 
 
-class QUAKE_OT_load_scene_model(bpy.types.Operator):
+def _scene_folder(context) -> str:
+    folder = bpy.path.abspath(context.scene.quake.scene_path).strip()
+    if not folder:
+        raise QuakeError("choose a scene-model folder first")
+    return folder
+
+
+class QUAKE_OT_record_intensity(_QuakeOperator, bpy.types.Operator):
+    """Compute the JMA instrumental seismic intensity of the chosen record"""
+
+    bl_idname = "quake.record_intensity"
+    bl_label = "Compute Intensity"
+
+    def run(self, context):
+        from ..seismic.jma_intensity import compute_intensity
+        from ..seismic.readers import load_record
+
+        settings = context.scene.quake
+        res = compute_intensity(load_record(_record_paths(settings)))
+        settings.last_intensity = res.intensity
+        settings.last_class = res.jma_class
+        return f"JMA intensity {res.intensity:.1f} (class {res.jma_class}), a = {res.a_gal:.2f} gal"
+
+
+class QUAKE_OT_make_motion(_QuakeOperator, bpy.types.Operator):
+    """Scale the record to the target intensity and write the simulation motion file"""
+
+    bl_idname = "quake.make_motion"
+    bl_label = "Make Motion"
+
+    def run(self, context):
+        from ..seismic.motion import MotionParameters, make_motion, save_motion
+        from ..seismic.readers import load_record
+
+        settings = context.scene.quake
+        rec = load_record(_record_paths(settings))
+        motion = make_motion(rec, MotionParameters(intensity=settings.target_class, rate_hz=settings.rate_hz))
+        out = bpy.path.abspath(settings.motion_path)
+        save_motion(motion, out)
+        settings.last_intensity = motion.info["achieved_intensity"]
+        settings.last_class = motion.info["achieved_class"]
+        settings.last_scale_factor = motion.info["scale_factor"]
+        return f"wrote {out}: x{motion.info['scale_factor']:.3g} -> intensity {motion.info['achieved_intensity']:.1f}"
+
+
+class QUAKE_OT_load_scene_model(_QuakeOperator, bpy.types.Operator):
     """Build the rigid-body scene of a scene-model folder in the current (empty) scene"""
 
     bl_idname = "quake.load_scene_model"
     bl_label = "Load Scene Model"
     bl_options = {"REGISTER", "UNDO"}
 
-    def execute(self, context):
+    def run(self, context):
         from ..blender.scene_build import build_scene
         from ..scene_model import load_scene_model
 
-        folder = bpy.path.abspath(context.scene.quake.scene_path).strip()
-        try:
-            if not folder:
-                raise QuakeError("choose a scene-model folder first")
-            model = load_scene_model(folder)
-            built = build_scene(model, folder, reset=False)
-        except QuakeError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        self.report({"INFO"}, f"built {len(built['objects'])} objects and {len(built['lights'])} lights from {folder}")
-        return {"FINISHED"}
+        folder = _scene_folder(context)
+        built = build_scene(load_scene_model(folder), folder, reset=False)
+        return f"built {len(built['objects'])} objects and {len(built['lights'])} lights from {folder}"
 
 
-class QUAKE_OT_write_back_scene_model(bpy.types.Operator):
+class QUAKE_OT_write_back_scene_model(_QuakeOperator, bpy.types.Operator):
     """Write the edits made in Blender (poses, masses, friction, deleted objects, lights) back to the scene model"""
 
     bl_idname = "quake.write_back_scene_model"
     bl_label = "Write Back to Scene Model"
-    bl_options = {"REGISTER"}
 
-    def execute(self, context):
+    def run(self, context):
         from ..blender.scene_build import write_back
         from ..scene_model import load_scene_model
 
-        folder = bpy.path.abspath(context.scene.quake.scene_path).strip()
-        try:
-            if not folder:
-                raise QuakeError("choose the scene-model folder the scene was loaded from")
-            model = write_back(load_scene_model(folder), folder, save=True)
-        except QuakeError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        self.report({"INFO"}, f"wrote {folder}: {len(model.objects)} objects, {len(model.lights)} lights")
-        return {"FINISHED"}
+        folder = _scene_folder(context)
+        model = write_back(load_scene_model(folder), folder, save=True)
+        return f"wrote {folder}: {len(model.objects)} objects, {len(model.lights)} lights"
 
 
 class QUAKE_PT_earthquake(bpy.types.Panel):

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -148,7 +147,6 @@ class PrefetchingCamera:
                 self._pending[nxt] = self._pool.submit(self._render, nxt)
 
     def grab(self):
-        from .devices.camera import CameraFrame
         pos = int(self.rig.servo_emulator.present_position_at())
         fut = self._pending.pop(pos, None)
         if fut is None:
@@ -157,10 +155,7 @@ class PrefetchingCamera:
             return frame
         psi, index, f = fut.result()
         self._schedule_after(pos)
-        ts = time.monotonic()
-        return CameraFrame(image=f.image, exposure=f.exposure, wb_gains=f.wb_gains, timestamp_s=ts,
-                           head_angle_rad=psi, frame_index=index,
-                           info={"exposure": f.exposure, "wb_gains": list(f.wb_gains)})
+        return self.virtual.deliver(f, psi, index, self.virtual.clock())
 
     def shutdown(self) -> None:
         for fut in self._pending.values():

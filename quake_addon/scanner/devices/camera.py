@@ -302,6 +302,10 @@ class VirtualCamera(_ContextManaged, Camera):
         index = int(self.frame_index_source()) if self.frame_index_source is not None else self._count
         ts = self.clock()
         f = self.model.capture(self.room, self.spot, psi, index, timestamp_s=ts)
+        return self.deliver(f, psi, index, ts)
+
+    def deliver(self, f, psi: float, index: int, ts: float) -> CameraFrame:
+        """Hand out a rendered sensor-model frame as this camera's grab (also for pre-rendered frames)."""
         self._count += 1
         self._last = CameraFrame(image=f.image, exposure=f.exposure, wb_gains=f.wb_gains, timestamp_s=ts,
                                  head_angle_rad=psi, frame_index=index,
