@@ -37,14 +37,16 @@ class EmulatedScanner:
                  servo_faults: ServoFaults | None = None, with_camera: bool = True,
                  realtime_lrf: bool = True, zero_position: int | None = None):
         from .sensors.camera_model import WideAngleCamera
-        from .sensors.lrf_model import UTM30LXModel
+        from .sensors.lrf_model import LRFModelParams, UTM30LXModel
         from .devices.camera import VirtualCamera
 
         self.room = room
         self.spot = spot
         self.calibration = calibration
         self.zero_position = int(calibration.servo.zero_position if zero_position is None else zero_position)
-        self.lrf_model = UTM30LXModel(seed=seed)
+        # the LRF's optical centre where the calibration says it is (head frame)
+        offset = tuple(float(v) for v in calibration.lrf.offset_m)
+        self.lrf_model = UTM30LXModel(LRFModelParams(lrf_offset=offset), seed=seed)
         self._lock = threading.Lock()
         self.servo_emulator = DynamixelEmulator(protocol=servo_protocol, speed_deg_s=servo_speed_deg_s,
                                                 faults=servo_faults, initial_position=self.zero_position)
