@@ -13,6 +13,28 @@ from pathlib import Path
 from typing import Iterator
 
 
+#: temporaries are named ``.<target name>.<random><TEMP_MARK><suffix>`` beside the target
+TEMP_MARK = ".tmp"
+
+
+def remove_stale_temporaries(folder) -> int:
+    """Delete temporaries that a killed run left in ``folder`` (not recursive); returns how many.
+
+    Safe to call before a stage rewrites its folder: a temporary is never a result,
+    only a result that was not renamed into place yet.
+    """
+    folder = Path(folder)
+    removed = 0
+    if folder.is_dir():
+        for p in folder.glob(f".*{TEMP_MARK}*"):
+            try:
+                p.unlink()
+                removed += 1
+            except FileNotFoundError:   # a concurrent cleanup got it first
+                pass
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path in the target's folder; rename it onto target on success.
@@ -23,7 +45,7 @@ def atomic_path(target: str | os.PathLike, suffix: str | None = None) -> Iterato
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     suffix = target.suffix if suffix is None else suffix
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".tmp{suffix}", dir=target.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f"{TEMP_MARK}{suffix}", dir=target.parent)
     os.close(fd)
     # mkstemp makes the file 0600; give it the permissions a plain open() would (0666 less umask)
     umask = os.umask(0)

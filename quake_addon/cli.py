@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 from pathlib import Path
@@ -72,19 +71,13 @@ def _emit(args, payload: dict, human: str) -> None:
         sys.stdout.write(human.rstrip("\n") + "\n")
 
 
-def _finite(x):
-    return x if (x is None or not isinstance(x, float) or math.isfinite(x)) else None
-
-
 # -- subcommands ---------------------------------------------------------------
 
 def cmd_intensity(args) -> int:
     from .seismic.jma_intensity import class_japanese, compute_intensity, plot_intensity
     rec = _load(args)
     res = compute_intensity(rec)
-    payload = res.to_json()
-    payload["intensity"] = _finite(payload["intensity"])
-    payload["intensity_raw"] = _finite(payload["intensity_raw"])
+    payload = res.to_json()          # non-finite values (a silent record) become null in _emit
     payload["record"] = rec.describe()
     if args.plot:
         plot_intensity(rec, res, args.plot)

@@ -52,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import json_safe
 from ..errors import QuakeError, UsageError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -525,16 +526,6 @@ def json_payload(summary: dict) -> dict:
             "render": render, "experience": summary.get("experience")}
 
 
-def _finite(obj):
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj
-
-
 def run_cli(args, prog: str = "quake build") -> int:
     """Run parsed ``add_build_arguments`` options: build, print the result, return the exit status.
 
@@ -575,7 +566,7 @@ def run_cli(args, prog: str = "quake build") -> int:
             os.close(saved_fd)
     if summary is not None:
         if args.json:
-            sys.stdout.write(json.dumps(_finite(json_payload(summary)), ensure_ascii=False, allow_nan=False) + "\n")
+            sys.stdout.write(json.dumps(json_safe(json_payload(summary)), ensure_ascii=False, allow_nan=False) + "\n")
         else:
             r = summary.get("render") or {}
             pos = ", ".join(f"{x:.2f}" for x in summary["viewer"]["position"])

@@ -104,8 +104,7 @@ def run_emulated_scan(spec_arg: str, spots_arg: str | None, out: Path, *, seed: 
         with EmulatedScanner(room, spot, calibration, seed=seed, servo_protocol=servo_protocol,
                              lrf_faults=lrf_faults, servo_faults=servo_faults) as rig:
             with HokuyoLRF(rig.lrf_port) as lrf, DynamixelServo(rig.servo_port, protocol=servo_protocol) as servo:
-                lrf.connect()
-                servo.ping()
+                servo.ping()               # (entering HokuyoLRF already ran the SCIP connect sequence)
                 try:
                     res = capture_spot(rec, lrf, servo, rig.camera, zero_position=rig.zero_position,
                                        progress=ProgressBar(f"spot {spot.name}"))
@@ -126,8 +125,7 @@ def run_device_scan(out: Path, spot_name: str, lrf_port: str, servo_port: str, c
 
     with HokuyoLRF(lrf_port, baudrate=lrf_baud) as lrf, \
             DynamixelServo(servo_port, dxl_id=servo_id, protocol=servo_protocol, baudrate=servo_baud) as servo:
-        lrf.connect()
-        model = servo.ping()
+        model = servo.ping()               # (entering HokuyoLRF already ran the SCIP connect sequence)
         source = {"kind": "device", "description": f"scanner LRF {lrf.version.get('SERI', '?')}",
                   "fingerprint": _fingerprint({"lrf": lrf.version.get("SERI"), "servo_model": model})}
         session = ScanSession.create_or_open(out, source, default_calibration())

@@ -408,10 +408,14 @@ class HokuyoLRF:
                 last = exc
             except (ChecksumError, DeviceTimeout) as exc:
                 last = exc
+        raise self._gave_up(last, attempts)
+
+    def _gave_up(self, last, attempts: int) -> DeviceError:
+        """The error to raise once every retry failed (a damaged reply reads as a protocol error)."""
         assert last is not None
         if isinstance(last, _Retryable):
-            raise ProtocolError(self.port, last.reason + f" (after {attempts} attempts)")
-        raise type(last)(self.port, last.reason + f" (after {attempts} attempts)")
+            return ProtocolError(self.port, last.reason + f" (after {attempts} attempts)")
+        return type(last)(self.port, last.reason + f" (after {attempts} attempts)")
 
     def _status_error(self, cmd: str, status: str) -> DeviceError:
         """Exception for an error status of ``cmd``."""
@@ -663,10 +667,7 @@ class HokuyoLRF:
                 last = exc
             except (ChecksumError, DeviceTimeout) as exc:
                 last = exc
-        assert last is not None
-        if isinstance(last, _Retryable):
-            raise ProtocolError(self.port, last.reason + f" (after {attempts} attempts)")
-        raise type(last)(self.port, last.reason + f" (after {attempts} attempts)")
+        raise self._gave_up(last, attempts)
 
     def stream(self, count: int = 0, start: int | None = None, end: int | None = None,
                cluster: int = 1, interval: int = 0, intensity: bool = True,

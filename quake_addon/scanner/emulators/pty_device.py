@@ -20,6 +20,7 @@ LRF emulator uses for its 25 ms scan clock.
 """
 from __future__ import annotations
 
+import abc
 import errno
 import heapq
 import itertools
@@ -33,7 +34,7 @@ from typing import Callable
 __all__ = ["PtyDevice"]
 
 
-class PtyDevice:
+class PtyDevice(abc.ABC):
     """Base class: subclasses implement :meth:`on_data` and call :meth:`send`."""
 
     #: Longest the thread sleeps in select() when nothing is scheduled (stop latency).
@@ -107,9 +108,9 @@ class PtyDevice:
                 self._close_master()
 
     # ------------------------------------------------------------------ for subclasses
-    def on_data(self, data: bytes) -> None:          # pragma: no cover - abstract
-        """Bytes received from the driver (called in the emulator thread)."""
-        raise NotImplementedError
+    @abc.abstractmethod
+    def on_data(self, data: bytes) -> None:
+        """Bytes received from the driver (called in the emulator thread); each device's protocol."""
 
     def send(self, data: bytes) -> None:
         """Queue ``data`` for the driver (thread-safe; written by the emulator thread)."""

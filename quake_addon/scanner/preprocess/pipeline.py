@@ -61,7 +61,7 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from ...atomic import atomic_path, write_json_atomic
+from ...atomic import atomic_path, json_safe, remove_stale_temporaries, write_json_atomic
 from ...errors import QuakeError
 from .normals import grid_normals, normal_angle_errors, normal_image
 from .panorama import (PanoramaParams, colour_error, distance_image, fill_uncovered, panorama_centre,
@@ -237,39 +237,12 @@ def _world_spot(name: str, pose_truth: dict):
                     float(pose_truth.get("tilt_roll", 0.0)), float(pose_truth.get("tilt_pitch", 0.0)))
 
 
-def _clean_temporaries(folder: Path) -> None:
-    """Remove temporaries a killed run left (``atomic_path`` names them ``.<name>.XXXX.tmp<suffix>``)."""
-    if folder.is_dir():
-        for p in folder.glob(".*.tmp*"):
-            try:
-                p.unlink()
-            except OSError:
-                pass
-
-
 def _corr(a, b) -> float:
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     ok = np.isfinite(a) & np.isfinite(b)
     if ok.sum() < 3 or np.std(a[ok]) == 0 or np.std(b[ok]) == 0:
         return float("nan")
     return float(np.corrcoef(a[ok], b[ok])[0, 1])
-
-
-def _finite(obj):
-    """JSON-safe copy: NaN / inf become None (write_json_atomic refuses NaN)."""
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if math.isfinite(float(obj)) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.ndarray):
-        return _finite(obj.tolist())
-    return obj
 
 
 # ---------------------------------------------------------------------------------- one spot
@@ -293,7 +266,7 @@ def preprocess_spot(session_dir, spot_name: str, out_folder, params: PreprocessP
         say(f"preprocess {spot_name}: {name} {secs[name]:.1f} s")
 
     out.mkdir(parents=True, exist_ok=True)
-    _clean_temporaries(out)
+    remove_stale_temporaries(out)
     (out / "spot.json").unlink(missing_ok=True)          # not done until the new spot.json exists
 
     t0 = time.perf_counter()
@@ -379,7 +352,7 @@ def preprocess_spot(session_dir, spot_name: str, out_folder, params: PreprocessP
         stage("truth", t0)
         metrics["seconds"]["truth"] = secs["truth"]
     metrics["seconds"]["total"] = round(time.perf_counter() - t_all, 3)
-    write_json_atomic(out / "metrics.json", _finite(metrics))
+    write_json_atomic(out / "metrics.json", json_safe(metrics))
 
     files = list(ARTIFACTS) + (["cloud_world.ply"] if M is not None else [])
     info = {"format": OUT_FORMAT, "version": PIPELINE_VERSION, "spot": spot_name, "status": "complete",
@@ -390,7 +363,7 @@ def preprocess_spot(session_dir, spot_name: str, out_folder, params: PreprocessP
                          "convention": "equirect_directions: column 0 azimuth 180 deg, azimuth decreasing to the "
                                        "right, row 0 elevation +90 deg; base frame"},
             "points": len(cloud), "seconds": metrics["seconds"], "completed_at": _now()}
-    write_json_atomic(out / "spot.json", _finite(info))
+    write_json_atomic(out / "spot.json", json_safe(info))
     say(f"preprocess {spot_name}: done, {len(cloud)} points, {metrics['seconds']['total']:.1f} s")
     return {"spot": spot_name, "skipped": False, "points": len(cloud), "seconds": metrics["seconds"]["total"],
             "metrics": metrics}
@@ -582,7 +555,7 @@ def preprocess_session(session_dir, out_dir, spots: Iterable[str] | None = None,
                                            fingerprint=fp))
         summary = {"session": str(session_dir), "out_dir": str(out_dir), "spots": results,
                    "seconds": round(time.perf_counter() - t0, 3)}
-        write_json_atomic(out_dir / "summary.json", _finite(summary))
+        write_json_atomic(out_dir / "summary.json", json_safe(summary))
     return summary
 
 
