@@ -227,7 +227,7 @@ def _cmd_scan(args) -> int:
 
 
 def cmd_preprocess(args) -> int:
-    from .scanner.preprocess.pipeline import preprocess_session
+    from .preprocess.pipeline import preprocess_session
     spots = [x.strip() for x in args.spots.split(",") if x.strip()] if args.spots else None
     res = preprocess_session(Path(args.session), Path(args.out), spots, panorama_height=args.panorama_height,
                              force=args.force, progress=_log)

@@ -90,7 +90,7 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
     scan = run_emulated_scan("tiny", "1.2,1.0", out / "scan_session", plan=CapturePlan(turn_deg=90.0))
     timings["scan_90deg_s"] = time.perf_counter() - t
     step(8, "preprocessing the scan: panorama, trilateral filter, normals, point cloud")
-    from .scanner.preprocess.pipeline import preprocess_session
+    from .preprocess.pipeline import preprocess_session
     t = time.perf_counter()
     pre = preprocess_session(out / "scan_session", out / "clouds", progress=log)
     timings["preprocess_s"] = time.perf_counter() - t

@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 
-from quake_addon.scanner.preprocess.pipeline import preprocess_session  # noqa: E402
+from quake_addon.preprocess.pipeline import preprocess_session  # noqa: E402
 
 TARGET_S = 20.0
 

@@ -12,9 +12,10 @@ import pytest
 
 from camera_fixtures import ScanSpot, furnished_room, white_box
 from quake_addon.errors import QuakeError
+from quake_addon.geometry import rot_x, rot_y, rot_z
 from quake_addon.scanner.calibration import (CalibrationError, R_HEAD_FROM_CAMERA_NOMINAL,
                                              default_calibration, load_calibration, pixel_rays, project,
-                                             ray_angles, rot_x, rot_y, rot_z, save_calibration, unproject)
+                                             ray_angles, save_calibration, unproject)
 from quake_addon.scanner.devices.camera import Camera, CameraError, CameraFrame, OpenCVCamera, VirtualCamera
 from quake_addon.scanner.devices.errors import DeviceError
 from quake_addon.scanner.sensors.camera_model import (CameraModelParams, WideAngleCamera, shadow_error,

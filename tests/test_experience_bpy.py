@@ -21,8 +21,8 @@ import pytest
 import blender_fixtures as bf
 from conftest import ROOT
 
-from quake_addon.blender.viewer import (BODY_RADIUS_M, HeadModel, distance_to_polygon, footprint, head_motion,
-                                        place_viewer)
+from quake_addon.blender.viewer import BODY_RADIUS_M, HeadModel, footprint, head_motion, place_viewer
+from quake_addon.geometry import distance_to_polygon
 
 RECORD = str(bf.JMA_RECORD)
 SCRIPT = str(ROOT / "scripts" / "build.py")

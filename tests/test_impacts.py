@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from quake_addon.audio.impacts import (
-    ROOM, ImpactParameters, RoomGeometry, angular_velocity, detect_impacts, quat_to_matrix)
+from quake_addon.audio.impacts import ROOM, ImpactParameters, RoomGeometry, angular_velocity, detect_impacts
 from quake_addon.errors import QuakeError
+from quake_addon.geometry import quat_to_matrix
 
 G = 9.81
 HALF = 0.1

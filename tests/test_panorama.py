@@ -15,13 +15,13 @@ import pytest
 from camera_fixtures import white_box
 from session_fixtures import FULL_TINY, cached_session, scaled_calibration, session_cache_root
 from quake_addon.scanner.calibration import default_calibration, ray_angles
-from quake_addon.scanner.preprocess import filter_ranges_mm, grid_points
-from quake_addon.scanner.preprocess.panorama import (PanoramaParams, blend_weights, colour_error, devignette,
-                                                     distance_image, equirect_pixel, fill_uncovered,
-                                                     gaussian_weights, panorama_centre, parallax_misregistration,
-                                                     sample_panorama, solve_colour_multipliers, srgb8,
-                                                     stitch_panorama, truth_equirect)
-from quake_addon.scanner.preprocess.range_geometry import equirect_directions
+from quake_addon.preprocess import filter_ranges_mm, grid_points
+from quake_addon.preprocess.evaluation import truth_equirect
+from quake_addon.preprocess.panorama import (PanoramaParams, blend_weights, colour_error, devignette, distance_image,
+                                             equirect_pixel, fill_uncovered, gaussian_weights, panorama_centre,
+                                             parallax_misregistration, sample_panorama, solve_colour_multipliers,
+                                             srgb8, stitch_panorama)
+from quake_addon.preprocess.range_geometry import equirect_directions
 from quake_addon.scanner.sensors.camera_model import CameraModelParams, WideAngleCamera, srgb_encode
 from quake_addon.scanner.session import ScanSession, load_spot
 

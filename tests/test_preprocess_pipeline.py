@@ -17,10 +17,11 @@ import numpy as np
 import pytest
 
 from session_fixtures import FULL_TINY, cached_session, copy_session, make_session, session_cache_root
-from quake_addon.scanner.preprocess import pipeline as pl
-from quake_addon.scanner.preprocess import read_point_cloud
-from quake_addon.scanner.preprocess.pipeline import (PreprocessError, PreprocessParams, load_clouds,
-                                                    load_preprocessed_spot, preprocess_session, spot_fingerprint)
+from quake_addon.preprocess import evaluation
+from quake_addon.preprocess import pipeline as pl
+from quake_addon.preprocess import read_point_cloud
+from quake_addon.preprocess.pipeline import (PreprocessError, PreprocessParams, load_clouds, load_preprocessed_spot,
+                                             preprocess_session, spot_fingerprint)
 
 SCANS = Path(__file__).resolve().parent / "data" / "scans"
 SMALL = dict(preset="tiny", scanline_step_deg=1.0, frame_step_deg=10.0, camera_scale=0.25, seed=0)
@@ -113,8 +114,8 @@ def test_panorama_metrics_recorded(full):
 
 def test_world_cloud_sits_in_the_room(full):
     spot = load_preprocessed_spot(full["out"], "spot_00")
-    base, world = spot.cloud, spot.cloud_world
-    M = spot.world_from_base
+    base, world = spot.cloud, evaluation.world_cloud(spot)
+    M = evaluation.world_from_base(spot)
     assert np.allclose(world.points, base.points @ M[:3, :3].T + M[:3, 3], atol=1e-9)
     floor = (world.normals[:, 2] > 0.98) & (world.points[:, 2] < 0.3)
     ceiling = (world.normals[:, 2] < -0.98) & (world.points[:, 2] > 2.0)
@@ -126,7 +127,7 @@ def test_world_cloud_sits_in_the_room(full):
 def test_point_colours_come_from_the_right_surfaces(full):
     """Colours registered with the geometry: the wooden floor is brown, the walls are grey."""
     spot = load_preprocessed_spot(full["out"], "spot_00")
-    w = spot.cloud_world
+    w = evaluation.world_cloud(spot)
     c = w.colors.astype(float)
     floor = (w.normals[:, 2] > 0.98) & (w.points[:, 2] < 0.05)
     wall = (np.abs(w.normals[:, 2]) < 0.1) & (w.points[:, 2] > 1.2) & (w.points[:, 2] < 1.8)

@@ -17,11 +17,11 @@ import pytest
 from scipy.ndimage import binary_erosion
 
 from quake_addon.errors import QuakeError
-from quake_addon.scanner.preprocess import (DMIN_MM, PointCloud, beam_directions, edge_migration, equirect_view,
-                                            filter_ranges_mm, from_grid, front_half_mask, gaussian_range_filter,
-                                            grid_normals, grid_points, is_full_turn, normal_angle_errors,
-                                            normal_image, range_errors, ray_origins, read_point_cloud,
-                                            spot_pose_matrix, trilateral_filter, write_ply)
+from quake_addon.preprocess import (DMIN_MM, PointCloud, beam_directions, edge_migration, equirect_view,
+                                    filter_ranges_mm, from_grid, front_half_mask, gaussian_range_filter,
+                                    grid_normals, grid_points, is_full_turn, normal_angle_errors,
+                                    normal_image, range_errors, ray_origins, read_point_cloud,
+                                    spot_pose_matrix, trilateral_filter, write_ply)
 
 SCANS = Path(__file__).resolve().parent / "data" / "scans"
 

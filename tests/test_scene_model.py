@@ -15,8 +15,9 @@ from quake_addon.scene_model import (
     FORMAT, VERSION, BoxCollider, ConvexHullCollider, CreatedBy, Light, Pose, Provenance,
     Room, ScanSpot, SceneModel, SceneObject, Stage, load_scene_model, read_mesh,
     read_mesh_data, resolve_inside, save_scene_model, write_mesh, write_texture,
-    polygon_self_intersections, quat_to_matrix,
+    polygon_self_intersections,
 )
+from quake_addon.geometry import quat_to_matrix
 
 ROOM_W, ROOM_D, ROOM_H = 4.0, 3.0, 2.6
 

@@ -327,7 +327,7 @@ def test_scene_model_round_trip(rooms, tmp_path):
         assert so.colliders[0].to_dict()["type"] in ("box", "convex_hull")
     for ss, rs in zip(m.scan_spots, room.scan_spots):
         assert ss.id == rs.name and ss.pose.location == pytest.approx(rs.location)
-        from quake_addon.scene_model import quat_to_matrix
+        from quake_addon.geometry import quat_to_matrix
         assert np.allclose(quat_to_matrix(ss.pose.rotation), rs.rotation(), atol=1e-9)
     shell = read_mesh_data(tmp_path / "truth", m.room.shell_mesh)
     assert shell.vertex_colors is not None
@@ -496,10 +496,11 @@ def test_auto_spots_office(rooms):
     spots, cov = auto_spots(room, 15)
     assert len(spots) == 15 and cov >= 0.8
     assert all(isinstance(s, ScanSpot) and s.location[2] == pytest.approx(1.0) for s in spots)
-    from quake_addon.scanner.world.generator import _distance_to_convex, _xy_hull
+    from quake_addon.geometry import distance_to_polygon
+    from quake_addon.scanner.world.generator import _xy_hull
     xy = np.array([s.location[:2] for s in spots])
     for o in room.objects:
-        assert np.all(_distance_to_convex(_xy_hull(np.vstack(o.world_collider_points())), xy) >= 0.4 - 1e-9)
+        assert np.all(distance_to_polygon(xy, _xy_hull(np.vstack(o.world_collider_points()))) >= 0.4 - 1e-9)
     # "spots": "auto" in a spec uses it
     doc = preset_document("storage")
     doc["spots"] = {"auto": 3}
@@ -508,7 +509,7 @@ def test_auto_spots_office(rooms):
 
 
 def _inside_box(box, pts):
-    from quake_addon.scene_model import quat_to_matrix
+    from quake_addon.geometry import quat_to_matrix
     local = (pts - np.asarray(box.center)) @ quat_to_matrix(box.rotation)
     return np.all(np.abs(local) <= np.asarray(box.size) / 2, axis=1)
 
@@ -517,24 +518,25 @@ def _inside_box(box, pts):
                                        {"l_shape": {"size": [5.0, 4.0], "notch": [2.0, 1.5], "corner": "sw"}},
                                        {"rectangle": [4.0, 3.0], "chamfer": 0.5}])
 def test_room_colliders_close_the_room_without_entering_it(footprint):
-    from quake_addon.scanner.world.generator import _room_colliders
-    from quake_addon.scanner.world.roomspec import _distance_to_boundary, _point_in_polygon
+    from quake_addon.geometry import distance_to_edges, points_in_polygon
+    from quake_addon.scanner.world.generator import SHELL_COLLIDER_T
+    from quake_addon.scene_model import room_box_colliders
 
     doc = empty_doc(footprint=footprint, spots=[])
     spec = parse_room_spec(doc)
-    boxes = _room_colliders(spec)
+    boxes = room_box_colliders(spec.polygon, 0.0, spec.height, SHELL_COLLIDER_T)
     poly = spec.polygon
     rng = np.random.default_rng(0)
     lo, hi = poly.min(axis=0) - 0.3, poly.max(axis=0) + 0.3
     xy = rng.uniform(lo, hi, size=(40000, 2))
     z = rng.uniform(-0.1, spec.height + 0.1, size=40000)
     pts = np.column_stack([xy, z])
-    inside = _point_in_polygon(poly, xy[:, 0], xy[:, 1]) & (z > 0.001) & (z < spec.height - 0.001)
-    dist = _distance_to_boundary(poly, xy)
+    inside = points_in_polygon(xy, poly) & (z > 0.001) & (z < spec.height - 0.001)
+    dist = distance_to_edges(xy, poly)
     solid = np.zeros(len(pts), bool)
     for b in boxes:
         solid |= _inside_box(b, pts)
     assert not np.any(solid & inside & (dist > 0.001))               # nothing of the room is solid
-    outside = ~_point_in_polygon(poly, xy[:, 0], xy[:, 1]) & (dist > 0.001) & (dist < 0.2)
+    outside = ~points_in_polygon(xy, poly) & (dist > 0.001) & (dist < 0.2)
     assert np.all(solid[outside & (z > 0) & (z < spec.height)])         # a 0.2 m skin all around
     assert np.all(solid[(z < -0.001) & (dist < 0.2)]) and np.all(solid[(z > spec.height + 0.001) & (dist < 0.2)])

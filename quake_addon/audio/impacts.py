@@ -82,6 +82,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ..errors import QuakeError
+from ..geometry import polygon_signed_area, quat_to_matrix
 
 ROOM = -1
 _NEAR = 0.05          # m: surface sample points this close to the nearest are contact candidates
@@ -142,18 +143,6 @@ class ImpactList(list):
 
 
 # --------------------------------------------------------------------------- kinematics
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """(…, 4) unit quaternions (w, x, y, z) -> (…, 3, 3) rotation matrices (object -> room)."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
-
 
 def angular_velocity(quats: np.ndarray, times: np.ndarray) -> np.ndarray:
     """(T, O, 4) quaternions -> (T-1, O, 3) room-frame angular velocity on each interval."""
@@ -332,9 +321,8 @@ def _polygon_edges(polygon):
         raise QuakeError(f"room polygon must be (K>=3, 2), got shape {poly.shape}", field="polygon")
     a = poly
     b = np.roll(poly, -1, axis=0)
-    area2 = np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1])
     e = b - a
-    inward = np.stack([-e[:, 1], e[:, 0]], 1) if area2 > 0 else np.stack([e[:, 1], -e[:, 0]], 1)
+    inward = np.stack([-e[:, 1], e[:, 0]], 1) if polygon_signed_area(poly) > 0 else np.stack([e[:, 1], -e[:, 0]], 1)
     inward /= np.linalg.norm(inward, axis=1, keepdims=True)
     return a, b, inward
 

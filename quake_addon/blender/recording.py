@@ -37,6 +37,7 @@ import bpy
 import numpy as np
 
 from ..atomic import atomic_path
+from ..geometry import matrix_to_quat, quat_to_matrix, yaw_of
 from .physics import GRAVITY, set_fcurve
 
 SLIDE_THRESHOLD_M = 0.02
@@ -51,45 +52,6 @@ TRAJECTORY_VERSION = 1
 # --------------------------------------------------------------------------
 # quaternion helpers (numpy, [w, x, y, z])
 # --------------------------------------------------------------------------
-def quat_to_matrices(q: np.ndarray) -> np.ndarray:
-    """(..., 4) unit quaternions -> (..., 3, 3) rotation matrices."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    r = np.empty(q.shape[:-1] + (3, 3))
-    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    r[..., 0, 1] = 2 * (x * y - w * z)
-    r[..., 0, 2] = 2 * (x * z + w * y)
-    r[..., 1, 0] = 2 * (x * y + w * z)
-    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    r[..., 1, 2] = 2 * (y * z - w * x)
-    r[..., 2, 0] = 2 * (x * z - w * y)
-    r[..., 2, 1] = 2 * (y * z + w * x)
-    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return r
-
-
-def matrices_to_quat(m: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrices -> (..., 4) quaternions [w, x, y, z], w >= 0 (Shepperd's method)."""
-    m = np.asarray(m, dtype=np.float64)
-    a = m.reshape(-1, 3, 3)
-    m00, m01, m02 = a[:, 0, 0], a[:, 0, 1], a[:, 0, 2]
-    m10, m11, m12 = a[:, 1, 0], a[:, 1, 1], a[:, 1, 2]
-    m20, m21, m22 = a[:, 2, 0], a[:, 2, 1], a[:, 2, 2]
-    tr = m00 + m11 + m22
-    # the four candidates, each accurate where its pivot is the largest
-    cands = np.stack([
-        np.stack([1 + tr, m21 - m12, m02 - m20, m10 - m01], axis=1),
-        np.stack([m21 - m12, 1 + m00 - m11 - m22, m01 + m10, m02 + m20], axis=1),
-        np.stack([m02 - m20, m01 + m10, 1 - m00 + m11 - m22, m12 + m21], axis=1),
-        np.stack([m10 - m01, m02 + m20, m12 + m21, 1 - m00 - m11 + m22], axis=1),
-    ], axis=1)                                           # (N, 4 candidates, 4)
-    k = np.argmax(np.stack([tr, m00, m11, m22], axis=1), axis=1)
-    q = cands[np.arange(len(a)), k]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[q[:, 0] < 0] *= -1
-    return q.reshape(m.shape[:-2] + (4,))
-
-
 def make_continuous(quats: np.ndarray) -> np.ndarray:
     """Flip signs along axis 0 so consecutive quaternions have a non-negative dot product."""
     q = np.array(quats, dtype=np.float64, copy=True)
@@ -153,7 +115,7 @@ def step_and_record(scene, objects: list, frame_start: int, frame_end: int, *, p
     if current is not None:
         wall[current] = time.perf_counter() - t_phase
     positions = mats[:, :, :3, 3].copy()
-    quats = make_continuous(matrices_to_quat(mats[:, :, :3, :3]))
+    quats = make_continuous(matrix_to_quat(mats[:, :, :3, :3]))
     ids = list(object_ids) if object_ids is not None else [ob.name for ob in objs]
     return Recording(frames=np.arange(frame_start, frame_end + 1), positions=positions, quaternions=quats,
                      object_ids=ids, wall_s=time.perf_counter() - t_all, phase_wall_s=wall)
@@ -193,7 +155,7 @@ def disable_simulation(scene) -> None:
 # --------------------------------------------------------------------------
 def body_points_world(positions: np.ndarray, quaternions: np.ndarray, points_local: np.ndarray) -> np.ndarray:
     """(T, 3), (T, 4), (K, 3) centre-of-mass-frame points -> (T, K, 3) world points."""
-    r = quat_to_matrices(quaternions)
+    r = quat_to_matrix(quaternions)
     return np.einsum("tij,kj->tki", r, points_local) + positions[:, None, :]
 
 
@@ -206,16 +168,15 @@ def max_point_displacement(positions: np.ndarray, quaternions: np.ndarray, point
 
 def tilt_deg(quaternions: np.ndarray, ref_quat: np.ndarray) -> np.ndarray:
     """Angle between the body's up axis now and at the reference orientation (degrees)."""
-    r = quat_to_matrices(quaternions)
-    r0 = quat_to_matrices(ref_quat[None])[0]
+    r = quat_to_matrix(quaternions)
+    r0 = quat_to_matrix(ref_quat)
     up_local = r0.T @ np.array([0.0, 0.0, 1.0])   # the local axis that pointed up when settled
     up_now = r @ up_local
     return np.degrees(np.arccos(np.clip(up_now[..., 2], -1.0, 1.0)))
 
 
 def _yaw(q) -> float:
-    w, x, y, z = q
-    return float(np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))))
+    return float(np.degrees(yaw_of(quat_to_matrix(q))))
 
 
 def object_outcomes(positions: np.ndarray, quaternions: np.ndarray, points_local: list[np.ndarray],
@@ -240,7 +201,7 @@ def object_outcomes(positions: np.ndarray, quaternions: np.ndarray, points_local
         tilt = tilt_deg(q, q[0])
         # sliding: the point of the body at the centre of its settled footprint, while nearly upright
         # (the centre of mass also moves when an object tips; the footprint centre barely does)
-        r0 = quat_to_matrices(q[0][None])[0]
+        r0 = quat_to_matrix(q[0])
         base_world0 = np.array([p[0, 0], p[0, 1], world[0, :, 2].min()])
         base = body_points_world(p, q, (r0.T @ (base_world0 - p[0]))[None])[:, 0]
         base_slide = np.linalg.norm(base[:, :2] - base[0, :2], axis=-1)
@@ -248,7 +209,7 @@ def object_outcomes(positions: np.ndarray, quaternions: np.ndarray, points_local
         height = float(world[0, :, 2].max() - world[0, :, 2].min())
         com_drop = float(p[0, 2] - p[-1, 2])
         low_drop = float(world[0, :, 2].min() - world[-1, :, 2].min())
-        r_end = quat_to_matrices(q[-1][None])[0]
+        r_end = quat_to_matrix(q[-1])
         origin_end = p[-1] - r_end @ com_local[o]
         rec = {
             "id": ident, "name": names[o], "dynamic": bool(dynamic[o]), "mass_kg": float(masses[o]),
@@ -328,5 +289,5 @@ def load_trajectories(path) -> dict:
 
 __all__ = ["Recording", "step_and_record", "write_keyframes", "disable_simulation", "object_outcomes",
            "outcome_counts", "max_point_displacement", "save_trajectories", "load_trajectories",
-           "quat_to_matrices", "matrices_to_quat", "make_continuous", "SLIDE_THRESHOLD_M", "SLIDE_MAX_TILT_DEG", "TOPPLE_DEG",
+           "make_continuous", "SLIDE_THRESHOLD_M", "SLIDE_MAX_TILT_DEG", "TOPPLE_DEG",
            "FELL_DROP_M", "MOVED_THRESHOLD_M"]

@@ -59,7 +59,7 @@ import numpy as np
 from ..scene_model import (
     BoxCollider, SceneModel, read_mesh_data, resolve_inside, save_scene_model,
 )
-from ..scene_model.schema import quat_to_matrix
+from ..geometry import quat_to_matrix, yaw_of
 
 COLLISION_MARGIN_M = 0.002
 LINEAR_DAMPING = 0.01
@@ -115,8 +115,7 @@ def quat_normalised(q) -> np.ndarray:
 
 def yaw_deg(q) -> float:
     """Heading (rotation about Z) of a [w, x, y, z] quaternion, degrees."""
-    w, x, y, z = quat_normalised(q)
-    return math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return math.degrees(yaw_of(quat_to_matrix(q)))
 
 
 _BOX_FACES = np.array([[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]])

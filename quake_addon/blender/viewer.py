@@ -93,6 +93,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..geometry import (convex_hull_2d, distance_to_edges, distance_to_polygon, matrix_to_quat, points_in_polygon,
+                        quat_to_matrix)
+
 EYE_HEIGHT_M = {"seated": 1.2, "standing": 1.6}
 WALL_CLEARANCE_M = 0.3
 OBJECT_CLEARANCE_M = 0.5
@@ -144,59 +147,15 @@ class ViewerPose:
 # --------------------------------------------------------------------------
 # geometry helpers
 # --------------------------------------------------------------------------
-def _quat_matrix(q) -> np.ndarray:
-    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
-def _quats_matrices(q: np.ndarray) -> np.ndarray:
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
-
-
-def points_in_polygon(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Even-odd rule: (N, 2) points inside the (K, 2) polygon (either orientation)."""
-    x, y = pts[:, 0][:, None], pts[:, 1][:, None]
-    x0, y0 = poly[:, 0][None], poly[:, 1][None]
-    x1, y1 = np.roll(poly[:, 0], -1)[None], np.roll(poly[:, 1], -1)[None]
-    crosses = (y0 > y) != (y1 > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xi = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-    return np.sum(crosses & (x < xi), axis=1) % 2 == 1
-
-
-def distance_to_edges(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """(N,) distance from (N, 2) points to the closed polygon's edges (its boundary)."""
-    a = poly[None]
-    b = np.roll(poly, -1, axis=0)[None]
-    ab = b - a
-    ap = pts[:, None] - a
-    t = np.clip(np.sum(ap * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-18), 0.0, 1.0)
-    return np.min(np.linalg.norm(ap - t[..., None] * ab, axis=-1), axis=1)
-
-
-def distance_to_polygon(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """(N,) distance from points to a filled polygon (0 inside)."""
-    d = distance_to_edges(pts, poly)
-    d[points_in_polygon(pts, poly)] = 0.0
-    return d
-
-
 def footprint(points_xyz: np.ndarray) -> np.ndarray:
     """2-D convex hull (K, 2) of points seen from above (a tiny square for degenerate input)."""
     xy = np.asarray(points_xyz, float)[:, :2]
-    try:
-        from scipy.spatial import ConvexHull
-        hull = ConvexHull(xy)
-        return xy[hull.vertices]
-    except Exception:   # collinear or coincident points: their bounding rectangle, padded
-        lo, hi = xy.min(axis=0) - 1e-3, xy.max(axis=0) + 1e-3
-        return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    hull = convex_hull_2d(xy)
+    if len(hull) >= 3:
+        return hull
+    # collinear or coincident points: their bounding rectangle, padded
+    lo, hi = xy.min(axis=0) - 1e-3, xy.max(axis=0) + 1e-3
+    return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
 
 
 @dataclass
@@ -212,12 +171,12 @@ def object_boxes(model) -> list[_Box]:
     from ..scene_model import BoxCollider
     boxes = []
     for o, so in enumerate(model.objects):
-        r_obj = _quat_matrix(so.pose.rotation)
+        r_obj = quat_to_matrix(so.pose.rotation)
         t_obj = np.asarray(so.pose.location, float)
         for part in so.colliders:
             if isinstance(part, BoxCollider):
                 c_loc = np.asarray(part.center, float)
-                r_loc = _quat_matrix(part.rotation)
+                r_loc = quat_to_matrix(part.rotation)
                 half = np.asarray(part.size, float) / 2
             else:
                 pts = np.asarray(part.points, float)
@@ -278,7 +237,7 @@ def _trajectory_distances(heads: np.ndarray, trajectories: dict, frame_step: int
     out = np.full(len(heads), np.inf)
     signs = np.array([[sx, sy, sz] for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)], float)
     for o in range(pos.shape[1]):
-        rot = _quats_matrices(quat[:, o])                                 # (T, 3, 3)
+        rot = quat_to_matrix(quat[:, o])                                 # (T, 3, 3)
         corners = lo[o] + signs * (hi[o] - lo[o])                          # (8, 3) body frame
         world = np.einsum("tij,kj->tki", rot, corners) + pos[:, o, None]   # (T, 8, 3)
         wlo, whi = world.min(axis=(0, 1)), world.max(axis=(0, 1))          # swept bounds
@@ -520,10 +479,7 @@ def camera_quaternion(forward, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     right /= np.linalg.norm(right)
     true_up = np.cross(right, f)
     m = np.column_stack([right, true_up, -f])            # camera X, Y, Z in the room frame
-    from scipy.spatial.transform import Rotation
-    x, y, z, w = Rotation.from_matrix(m).as_quat()
-    q = np.array([w, x, y, z])
-    return -q if w < 0 else q
+    return matrix_to_quat(m)
 
 
 def apply_viewer(scene, pose: ViewerPose, offsets=None, frames=None, *, hfov_deg: float = HFOV_DEG,

@@ -51,6 +51,7 @@ import numpy as np
 
 from quake_addon.atomic import write_json_atomic
 from quake_addon.errors import QuakeError
+from quake_addon.geometry import rot_x, rot_y, rot_z
 
 FORMAT = "quake-scanner-calibration"
 VERSION = 1
@@ -73,21 +74,6 @@ class CalibrationError(QuakeError):
 
 
 # --------------------------------------------------------------------------- rotations
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def rodrigues(rotvec: Sequence[float]) -> np.ndarray:
     """Rotation matrix of a rotation vector (axis · angle, radians)."""
     v = np.asarray(rotvec, dtype=float)

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import SceneModelError
+from ..geometry import polygon_signed_area, quat_to_matrix
 
 FORMAT = "quake-scene-model"
 VERSION = 1
@@ -67,25 +68,8 @@ IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
 
 
 # --------------------------------------------------------------------------
-# small geometry helpers (public: the Blender and recon layers use them too)
+# small geometry helpers (rotations and areas: quake_addon.geometry)
 # --------------------------------------------------------------------------
-def quat_to_matrix(q) -> np.ndarray:
-    """3x3 rotation matrix of a quaternion ``[w, x, y, z]`` (normalised first)."""
-    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def polygon_signed_area(points) -> float:
-    """Shoelace area of a closed 2-D polygon; positive when counter-clockwise."""
-    p = np.asarray(points, dtype=np.float64)
-    q = np.roll(p, -1, axis=0)
-    return 0.5 * float(np.sum(p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]))
-
-
 def polygon_self_intersections(points) -> list[tuple[int, int]]:
     """Pairs of edge indices (edge i runs from vertex i to i+1) that meet.
 

@@ -55,6 +55,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from quake_addon.geometry import rot_z_batch
+
 # error codes below DMIN (docs/scanner_geometry.md, devices.md)
 ERR_NO_OBJECT = 1
 ERR_TOO_NEAR = 2
@@ -159,16 +161,9 @@ class UTM30LXModel:
         cb = np.cos(b)
         return np.stack([np.sin(a) * cb, np.sin(b), np.cos(a) * cb], axis=-1)
 
-    @staticmethod
-    def _head_rotations(head_angle) -> np.ndarray:
-        psi = np.asarray(head_angle, dtype=np.float64)
-        c, s = np.cos(psi), np.sin(psi)
-        z, o = np.zeros_like(psi), np.ones_like(psi)
-        return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
-
     def beam_directions_world(self, spot, head_angle) -> np.ndarray:
         """(1081, 3) unit world directions of the steps' centre rays."""
-        R = spot.rotation() @ self._head_rotations(head_angle)   # (3,3) or (1081,3,3)
+        R = spot.rotation() @ rot_z_batch(head_angle)   # (3,3) or (1081,3,3)
         d = self.head_directions()
         if R.ndim == 2:
             return d @ R.T
@@ -176,7 +171,7 @@ class UTM30LXModel:
 
     def beam_origins_world(self, spot, head_angle) -> np.ndarray:
         """(1081, 3) world positions of the optical centre for each step."""
-        R = spot.rotation() @ self._head_rotations(head_angle)
+        R = spot.rotation() @ rot_z_batch(head_angle)
         off = np.asarray(self.params.lrf_offset, float)
         o = np.asarray(spot.location, float) + (R @ off if R.ndim == 2 else np.einsum("nij,j->ni", R, off))
         return np.broadcast_to(o, (self.params.steps, 3)).copy()
@@ -190,7 +185,7 @@ class UTM30LXModel:
         p = self.params
         K = head_angles.shape[0]
         per_step = head_angles.ndim == 2
-        R = spot.rotation()[None] @ self._head_rotations(head_angles.reshape(-1)).reshape(-1, 3, 3)
+        R = spot.rotation()[None] @ rot_z_batch(head_angles.reshape(-1)).reshape(-1, 3, 3)
         dh = self.head_directions(sub=True)          # (1081, S, 3)
         if per_step:
             R = R.reshape(K, p.steps, 3, 3)

@@ -17,6 +17,6 @@ from .roomspec import (  # noqa: F401
 from .raycast import OBJECT_LIGHT, OBJECT_MISS, OBJECT_SHELL, RayHits, RayScene  # noqa: F401
 from .generator import (  # noqa: F401
     RoomLight, RoomObject, ScanSpot, VirtualRoom, auto_spots, build_room, check_layout,
-    collider_penetrations, coverage, large_objects, spot_visibility, triangulate_polygon,
+    collider_penetrations, coverage, large_objects, spot_visibility,
 )
 from .presets import preset_document, preset_names, preset_spec  # noqa: F401

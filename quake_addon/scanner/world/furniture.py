@@ -54,6 +54,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ...geometry import quat_about_z, rot_z
+
 # --------------------------------------------------------------------------
 # materials
 # --------------------------------------------------------------------------
@@ -151,11 +153,6 @@ BOOK_COLOURS = [
 # --------------------------------------------------------------------------
 # meshes and shapes
 # --------------------------------------------------------------------------
-def rot_z(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 _BOX_CORNERS = np.array([[x, y, z] for z in (-1, 1) for y in (-1, 1) for x in (-1, 1)], float) / 2
 # Outward, counter-clockwise seen from outside.
 _BOX_FACES = np.array([
@@ -243,10 +240,9 @@ class ColliderShape:
         from ...scene_model import BoxCollider, ConvexHullCollider
 
         if self.kind == "box":
-            h = self.yaw / 2.0
             return BoxCollider(center=tuple(float(c) for c in self.center),
                                size=tuple(float(s) for s in self.size),
-                               rotation=(math.cos(h), 0.0, 0.0, math.sin(h)))
+                               rotation=quat_about_z(self.yaw))
         return ConvexHullCollider(points=[tuple(float(c) for c in p) for p in self.points])
 
     def volume(self) -> float:

@@ -33,14 +33,14 @@ from pathlib import Path
 import numpy as np
 
 from ...atomic import write_bytes_atomic, write_json_atomic
-from ...scene_model import (BoxCollider, Light, Pose, Provenance, Room, SceneModel, SceneObject,
-                            Stage, save_scene_model, write_mesh)
+from ...geometry import (convex_hull_2d, distance_to_edges, distance_to_polygon, matrix_to_quat,
+                         points_in_polygon, quat_about_z, rot_x, rot_y, rot_z, triangulate_polygon)
+from ...scene_model import (Light, Pose, Provenance, Room, SceneModel, SceneObject, Stage,
+                            room_box_colliders, save_scene_model, write_mesh)
 from ...scene_model import ScanSpot as SceneScanSpot
-from .furniture import (LIBRARY, ColliderShape, Material, Part, Piece, box_mesh, build_piece,
-                        frustum_mesh, rot_z)
+from .furniture import LIBRARY, ColliderShape, Material, Part, Piece, box_mesh, build_piece, frustum_mesh
 from .raycast import OBJECT_LIGHT, OBJECT_MISS, OBJECT_SHELL, RayHits, RayScene, texture_albedo
-from .roomspec import (FurnitureSpec, OpeningSpec, RoomSpec, RoomSpecError, SurfaceSpec,
-                       _distance_to_boundary, _point_in_polygon, load_room_spec)
+from .roomspec import FurnitureSpec, OpeningSpec, RoomSpec, RoomSpecError, SurfaceSpec, load_room_spec
 
 TOOL = "quake_addon.scanner.world"
 #: Contact properties of the room shell (vinyl/wood floor, plaster walls).
@@ -76,11 +76,7 @@ class ScanSpot:
 
     def rotation(self) -> np.ndarray:
         """3x3 world-from-base rotation Rz(yaw) Ry(pitch) Rx(roll)."""
-        cr, sr = math.cos(self.tilt_roll), math.sin(self.tilt_roll)
-        cp, sp = math.cos(self.tilt_pitch), math.sin(self.tilt_pitch)
-        rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-        ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-        return rot_z(self.yaw) @ ry @ rx
+        return rot_z(self.yaw) @ rot_y(self.tilt_pitch) @ rot_x(self.tilt_roll)
 
     def world_from_base(self) -> np.ndarray:
         m = np.eye(4)
@@ -89,7 +85,7 @@ class ScanSpot:
         return m
 
     def quaternion(self) -> tuple[float, float, float, float]:
-        return _matrix_to_quat(self.rotation())
+        return tuple(float(x) for x in matrix_to_quat(self.rotation()))
 
 
 @dataclass(frozen=True)
@@ -146,8 +142,7 @@ class RoomObject:
 
     @property
     def pose(self) -> Pose:
-        h = self.yaw / 2
-        return Pose(location=self.location, rotation=(math.cos(h), 0.0, 0.0, math.sin(h)))
+        return Pose(location=self.location, rotation=quat_about_z(self.yaw))
 
     def to_world(self, local: np.ndarray) -> np.ndarray:
         return np.asarray(local, float) @ self.rotation.T + np.asarray(self.location)
@@ -174,66 +169,6 @@ class RoomObject:
 # --------------------------------------------------------------------------
 # geometry helpers
 # --------------------------------------------------------------------------
-def _matrix_to_quat(m: np.ndarray) -> tuple[float, float, float, float]:
-    tr = np.trace(m)
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
-    else:
-        i = int(np.argmax(np.diag(m)))
-        if i == 0:
-            s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-            q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
-        elif i == 1:
-            s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-            q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
-        else:
-            s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-            q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
-    q = np.asarray(q) / np.linalg.norm(q)
-    if q[0] < 0:
-        q = -q
-    return tuple(float(x) for x in q)
-
-
-def triangulate_polygon(poly: np.ndarray) -> np.ndarray:
-    """Ear-clipping triangulation of a simple CCW polygon: (n-2, 3) CCW index triples."""
-    p = np.asarray(poly, float)
-    idx = list(range(len(p)))
-    tris = []
-
-    def cross(o, a, b):
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    guard = 0
-    while len(idx) > 3:
-        m = len(idx)
-        for k in range(m):
-            i0, i1, i2 = idx[k - 1], idx[k], idx[(k + 1) % m]
-            a, b, c = p[i0], p[i1], p[i2]
-            if cross(a, b, c) <= 1e-12:
-                continue  # reflex or straight: not an ear
-            inside = False
-            for j in idx:
-                if j in (i0, i1, i2):
-                    continue
-                q = p[j]
-                if cross(a, b, q) >= -1e-12 and cross(b, c, q) >= -1e-12 and cross(c, a, q) >= -1e-12:
-                    inside = True
-                    break
-            if not inside:
-                tris.append((i0, i1, i2))
-                idx.pop(k)
-                break
-        else:
-            raise ValueError("polygon could not be triangulated (not simple?)")
-        guard += 1
-        if guard > 10000:
-            raise ValueError("triangulation did not terminate")
-    tris.append(tuple(idx))
-    return np.asarray(tris, dtype=np.int64)
-
-
 @dataclass
 class _Convex:
     """A convex collider part in the room frame, ready for separating-axis tests."""
@@ -388,8 +323,8 @@ def check_layout(spec: RoomSpec) -> list[PlacedPiece]:
         fld = f"furniture[{p.spec_index}]"
         for c in p.piece.colliders:
             pts = p.to_world(c.corner_points())
-            inside = _point_in_polygon(poly, pts[:, 0], pts[:, 1])
-            dist = _distance_to_boundary(poly, pts[:, :2])
+            inside = points_in_polygon(pts[:, :2], poly)
+            dist = distance_to_edges(pts[:, :2], poly)
             bad = ~inside & (dist > PENETRATION_TOL)
             if np.any(bad):
                 j = int(np.argmax(np.where(bad, dist, -1)))
@@ -603,40 +538,6 @@ def _build_lights(spec: RoomSpec, mesh: _Mesh, mats: _Materials) -> list[RoomLig
     return out
 
 
-def _room_colliders(spec: RoomSpec) -> list[BoxCollider]:
-    """Floor and ceiling slabs and one slab outside each wall (thesis 3.3.7's OBBs)."""
-    t = SHELL_COLLIDER_T
-    H = spec.height
-    poly = spec.polygon
-    lo, hi = poly.min(axis=0) - t, poly.max(axis=0) + t
-    c = (lo + hi) / 2
-    sz = hi - lo
-    out = [BoxCollider(center=(c[0], c[1], -t / 2), size=(sz[0], sz[1], t)),
-           BoxCollider(center=(c[0], c[1], H + t / 2), size=(sz[0], sz[1], t))]
-    n = len(poly)
-    for i in range(n):
-        a, b = poly[i], poly[(i + 1) % n]
-        L = float(np.linalg.norm(b - a))
-        e = (b - a) / L
-        out_n = np.array([e[1], -e[0]])
-
-        def convex_at(k):
-            p0, p1, p2 = poly[k - 1], poly[k], poly[(k + 1) % n]
-            d1, d2 = p1 - p0, p2 - p1
-            return d1[0] * d2[1] - d1[1] * d2[0] > 0
-
-        # Extend past convex corners to close them; at reflex corners the
-        # extension would reach into the room, and the neighbour closes it.
-        ext0 = t if convex_at(i) else 0.0
-        ext1 = t if convex_at((i + 1) % n) else 0.0
-        mid_u = (L + ext1 - ext0) / 2
-        centre2 = a + e * mid_u + out_n * (t / 2)
-        yaw = math.atan2(e[1], e[0])
-        out.append(BoxCollider(center=(centre2[0], centre2[1], H / 2), size=(L + ext0 + ext1, t, H + 2 * t),
-                               rotation=(math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))))
-    return out
-
-
 # --------------------------------------------------------------------------
 # the room
 # --------------------------------------------------------------------------
@@ -794,16 +695,16 @@ class VirtualRoom:
         """The ground-truth scene model (without writing files)."""
         from ... import __version__
 
+        colliders = room_box_colliders(self.spec.polygon, 0.0, self.spec.height, SHELL_COLLIDER_T)
         room = Room(frame=tuple(map(tuple, self.spec.vertices)), z_min=0.0, z_max=self.spec.height,
-                    shell_mesh="meshes/room_shell.ply", colliders=_room_colliders(self.spec),
+                    shell_mesh="meshes/room_shell.ply", colliders=colliders,
                     friction=ROOM_FRICTION, restitution=ROOM_RESTITUTION)
         lights = []
         for li in self.lights:
-            h = li.yaw / 2
             if li.type == "panel":
                 lights.append(Light(id=li.id, type="area", position=li.position, power=li.power,
                                     colour=li.colour, size=math.sqrt(li.size[0] * li.size[1]),
-                                    rotation=(math.cos(h), 0.0, 0.0, math.sin(h)),
+                                    rotation=quat_about_z(li.yaw),
                                     extras={"virtual_room": {"shape": "rectangle", "width": li.size[0],
                                                              "length": li.size[1]}}))
             else:
@@ -932,24 +833,13 @@ def _object_samples(room: VirtualRoom, obj: RoomObject, n: int, rng) -> np.ndarr
 
 
 def _xy_hull(points: np.ndarray) -> np.ndarray:
-    from scipy.spatial import ConvexHull
+    """CCW convex hull of the points seen from above (degenerate, a thin object: its bounding rectangle)."""
     xy = points[:, :2]
-    try:
-        return xy[ConvexHull(xy).vertices]
-    except Exception:  # degenerate (a thin object): its bounding rectangle
-        lo, hi = xy.min(axis=0), xy.max(axis=0)
-        return np.array([lo, [hi[0], lo[1]], hi, [lo[0], hi[1]]])
-
-
-def _distance_to_convex(hull: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Distance from points to a convex CCW polygon (0 inside)."""
-    inside = np.ones(len(pts), bool)
-    n = len(hull)
-    for i in range(n):
-        a, b = hull[i], hull[(i + 1) % n]
-        inside &= (b[0] - a[0]) * (pts[:, 1] - a[1]) - (b[1] - a[1]) * (pts[:, 0] - a[0]) >= 0
-    d = _distance_to_boundary(hull, pts)
-    return np.where(inside, 0.0, d)
+    hull = convex_hull_2d(xy)
+    if len(hull) >= 3:
+        return hull
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    return np.array([lo, [hi[0], lo[1]], hi, [lo[0], hi[1]]])
 
 
 def large_objects(room: VirtualRoom, min_size: float = 0.5) -> list[RoomObject]:
@@ -1022,10 +912,10 @@ def auto_spots(room: VirtualRoom, n: int | None = None, *, grid: float = 0.25, f
     gx = np.arange(lo[0] + grid / 2, hi[0], grid)
     gy = np.arange(lo[1] + grid / 2, hi[1], grid)
     cand = np.array([(x, y) for x in gx for y in gy])
-    keep = _point_in_polygon(poly, cand[:, 0], cand[:, 1]) & (_distance_to_boundary(poly, cand) >= wall_clearance)
+    keep = points_in_polygon(cand, poly) & (distance_to_edges(cand, poly) >= wall_clearance)
     for o in room.objects:
         hull = _xy_hull(np.vstack(o.world_collider_points()))
-        keep &= _distance_to_convex(hull, cand) >= furniture_clearance
+        keep &= distance_to_polygon(cand, hull) >= furniture_clearance
     cand = cand[keep]
     if len(cand) == 0:
         raise RoomSpecError("no free floor space for automatic scan spots (0.4 m from furniture)",

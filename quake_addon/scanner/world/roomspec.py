@@ -31,7 +31,8 @@ import numpy as np
 
 from ...atomic import write_json_atomic
 from ...errors import QuakeError
-from ...scene_model import ID_PATTERN, polygon_self_intersections, polygon_signed_area
+from ...geometry import distance_to_edges, points_in_polygon, polygon_signed_area
+from ...scene_model import ID_PATTERN, polygon_self_intersections
 from .furniture import LIBRARY, TEXTURE_KINDS, PieceParamError, Texture, check_params
 
 FORMAT = "quake-room-spec"
@@ -551,33 +552,6 @@ def _wall_rect(P: _Parser, d: dict, fld: str, spec_vertices, height) -> tuple[in
     return wall, off, w, h, sill
 
 
-def _point_in_polygon(poly: np.ndarray, x, y) -> np.ndarray:
-    """Even-odd rule, vectorised over points (x, y arrays)."""
-    x = np.asarray(x, float)
-    y = np.asarray(y, float)
-    inside = np.zeros(np.broadcast(x, y).shape, bool)
-    n = len(poly)
-    for i in range(n):
-        (x1, y1), (x2, y2) = poly[i], poly[(i + 1) % n]
-        cond = (y1 > y) != (y2 > y)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xc = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
-        inside ^= cond & (x < xc)
-    return inside
-
-
-def _distance_to_boundary(poly: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    pts = np.atleast_2d(pts)
-    best = np.full(len(pts), np.inf)
-    n = len(poly)
-    for i in range(n):
-        a, b = poly[i], poly[(i + 1) % n]
-        ab = b - a
-        t = np.clip(((pts - a) @ ab) / (ab @ ab), 0, 1)
-        best = np.minimum(best, np.linalg.norm(pts - (a + t[:, None] * ab), axis=1))
-    return best
-
-
 def parse_room_spec(data: dict, source=None, *, check_layout: bool = True) -> RoomSpec:
     """Validate a room-spec document (already parsed JSON/TOML) into a RoomSpec."""
     P = _Parser(source)
@@ -676,8 +650,8 @@ def parse_room_spec(data: dict, source=None, *, check_layout: bool = True) -> Ro
                 if key in d:
                     raise P.err(_j(fld, key), "a circular light has a radius only")
         outline = ls.outline()
-        if not np.all(_point_in_polygon(poly, outline[:, 0], outline[:, 1])) or \
-                np.min(_distance_to_boundary(poly, outline)) < 0.01:
+        if not np.all(points_in_polygon(outline, poly)) or \
+                np.min(distance_to_edges(outline, poly)) < 0.01:
             raise P.err(fld, "the light does not fit inside the footprint (10 mm from the walls)")
         if ls.thickness > height - 2.0:
             raise P.err(_j(fld, "thickness"), f"hangs below 2 m in a {height:g} m room")
@@ -765,7 +739,7 @@ def parse_room_spec(data: dict, source=None, *, check_layout: bool = True) -> Ro
                                                                           "[roll, pitch]"))
             if any(o.name == s.name for o in spots):
                 raise P.err(_j(fld, "name"), f"duplicate spot name {s.name!r}")
-            if not _point_in_polygon(poly, s.x, s.y) or _distance_to_boundary(poly, [[s.x, s.y]])[0] < 0.15:
+            if not points_in_polygon((s.x, s.y), poly) or distance_to_edges([[s.x, s.y]], poly)[0] < 0.15:
                 raise P.err(fld, f"spot ({s.x:g}, {s.y:g}) is not inside the footprint "
                                  "(at least 0.15 m from every wall)")
             spots.append(s)

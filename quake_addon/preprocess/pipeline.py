@@ -8,13 +8,11 @@ spot under ``out_dir/<spot>/``:
     The stitched equirectangular image (:mod:`.panorama`, thesis 3.2.2): 8-bit sRGB, and float32
     linear RGB with the coverage and saturation masks, α_i, the panorama centre.  Base frame,
     the ``equirect_directions`` convention (column 0 at azimuth 180°, row 0 up, width = 2 x height).
-``cloud.ply`` (and ``cloud_world.ply``)
-    Binary PLY (point, normal, colour, scanline, step) of the filtered LRF grid (thesis 3.2.3):
-    ``cloud.ply`` in the spot's *scanner-base frame* (origin on the rotation axis at the LRF's
-    height, tilt not removed) — what the real scanner gives, since its pose is unknown until the
-    alignment (3.3.2) finds it.  Sessions that know the true pose (emulated ones: spot meta
-    ``pose_truth``) also get ``cloud_world.ply``, the same points moved into the world by
-    world-from-base (recorded in ``spot.json``), for ground-truth checks.  Normals face the
+``cloud.ply``
+    Binary PLY (point, normal, colour, scanline, step) of the filtered LRF grid (thesis 3.2.3) in
+    the spot's *scanner-base frame* (origin on the rotation axis at the LRF's height, tilt not
+    removed) — what the real scanner gives, since its pose is unknown until the alignment (3.3.2)
+    finds it.  Normals face the
     scanner; colours are looked up in the panorama along each point's direction from the
     panorama centre (points in the unseen polar caps take the nearest covered row's colour and are
     flagged in ``range_grid.npz``).  For a full turn only the front half-plane (beam angle α >= 0)
@@ -28,13 +26,14 @@ spot under ``out_dir/<spot>/``:
     3.17, 3.19, 3.20); brightness proportional to distance, to intensity; normals XYZ -> RGB.
 ``metrics.json``
     Figures of the stages (timings, α and their residual, seam visibility before/after, valid
-    fractions) and, for sessions with a ground truth (``room.json`` + ``pose_truth``), the truth
-    comparisons: normal angle errors raw/filtered on planar surfaces, range errors, edge migration,
-    panorama colour error before/after compensation, parallax misregistration with and without the
-    depth-aware warp.
+    fractions).
 ``spot.json``
     Written last: the marker that the spot is done, with the input fingerprint, the parameters,
     the file list, the pose, the counts.
+
+Emulated sessions also carry what only the emulator knows; the checks against it, and the extra
+outputs they make, are confined to :mod:`.evaluation` (its docstring lists them), which this
+module calls through neutral names: nothing here reads it.
 
 Idempotent and incremental: a spot whose ``spot.json`` carries the fingerprint of the current
 inputs — content hashes of ``scanlines.npz``, every frame's PNG and JSON, ``calibration.json``,
@@ -61,15 +60,15 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from ...atomic import atomic_path, json_safe, remove_stale_temporaries, write_json_atomic
-from ...errors import QuakeError
-from .normals import grid_normals, normal_angle_errors, normal_image
-from .panorama import (PanoramaParams, colour_error, distance_image, fill_uncovered, panorama_centre,
-                       parallax_misregistration, sample_panorama, save_panorama, stitch_panorama, truth_equirect)
+from ..atomic import atomic_path, json_safe, remove_stale_temporaries, write_json_atomic
+from ..errors import QuakeError
+from . import evaluation
+from .normals import grid_normals, normal_image
+from .panorama import (PanoramaParams, distance_image, fill_uncovered, panorama_centre, sample_panorama,
+                       save_panorama, stitch_panorama)
 from .point_cloud import PointCloud, from_grid, read_point_cloud, write_ply
-from .range_geometry import (beam_directions, equirect_view, front_half_mask, grid_points, is_full_turn,
-                             ray_origins, spot_pose_matrix)
-from .trilateral_filter import edge_migration, filter_ranges_mm, range_errors
+from .range_geometry import equirect_view, front_half_mask, grid_points, is_full_turn, ray_origins
+from .trilateral_filter import filter_ranges_mm
 
 __all__ = ["PIPELINE_VERSION", "PreprocessError", "PreprocessParams", "preprocess_session", "preprocess_spot",
            "intensity_noise",
@@ -92,7 +91,7 @@ class PreprocessParams:
 
     Filter (thesis 3.2.3, "3 px, 0.2 m, 100" for intensities in [0, 2^15]): ``spatial_sigma_px``,
     ``distance_sigma_m``, ``intensity_sigma``, ``filter_order`` (1: weighted plane, 0: weighted
-    mean; see :func:`~quake_addon.scanner.preprocess.trilateral_filter.trilateral_filter`).
+    mean; see :func:`~quake_addon.preprocess.trilateral_filter.trilateral_filter`).
     ``intensity_noise_factor`` κ: the intensity term's σ actually used is
     ``max(intensity_sigma, κ · σ̂_R)``, σ̂_R the intensity noise estimated from the scan
     (:func:`intensity_noise`).  Why: the thesis' 100 presumes intensity noise well below 100
@@ -165,12 +164,15 @@ def _hash_file(h, path: Path) -> None:
 
 
 def spot_fingerprint(session_dir, spot: str, params: PreprocessParams, *, with_truth: bool = False) -> str:
-    """Hash of everything a spot's output depends on (module docstring)."""
+    """Hash of everything a spot's output depends on (module docstring).
+
+    ``with_truth``: the spot is evaluated (:mod:`.evaluation`), whose inputs are hashed too.
+    """
     session_dir = Path(session_dir)
     folder = session_dir / "spots" / spot
     h = hashlib.sha256()
-    h.update(json.dumps({"version": PIPELINE_VERSION, "params": params.to_dict(), "truth": with_truth},
-                        sort_keys=True).encode())
+    header = {"version": PIPELINE_VERSION, "params": params.to_dict(), **evaluation.fingerprint_fields(with_truth)}
+    h.update(json.dumps(header, sort_keys=True).encode())
     info = json.loads((folder / "spot.json").read_text(encoding="utf-8"))
     h.update(json.dumps(info.get("meta", {}), sort_keys=True, default=str).encode())
     cal_name = json.loads((session_dir / "session.json").read_text(encoding="utf-8")).get(
@@ -184,8 +186,8 @@ def spot_fingerprint(session_dir, spot: str, params: PreprocessParams, *, with_t
             for p in (png, meta):
                 h.update(p.name.encode())
                 _hash_file(h, p)
-    if with_truth and (session_dir / "room.json").exists():
-        _hash_file(h, session_dir / "room.json")
+    for p in evaluation.fingerprint_inputs(session_dir, with_truth):
+        _hash_file(h, p)
     return h.hexdigest()
 
 
@@ -222,21 +224,6 @@ def _scaled8(values: np.ndarray, valid: np.ndarray, top_percentile: float = 99.5
     return out
 
 
-def _pose_dict(pose_truth: dict | None) -> dict | None:
-    """``pose_truth`` (location, yaw, tilt_roll, tilt_pitch) as ``spot_pose_matrix`` reads it."""
-    if not pose_truth:
-        return None
-    return {"location": pose_truth["location"], "yaw": float(pose_truth.get("yaw", 0.0)),
-            "roll": float(pose_truth.get("tilt_roll", pose_truth.get("roll", 0.0))),
-            "pitch": float(pose_truth.get("tilt_pitch", pose_truth.get("pitch", 0.0)))}
-
-
-def _world_spot(name: str, pose_truth: dict):
-    from ..world.generator import ScanSpot
-    return ScanSpot(name, tuple(float(v) for v in pose_truth["location"]), float(pose_truth.get("yaw", 0.0)),
-                    float(pose_truth.get("tilt_roll", 0.0)), float(pose_truth.get("tilt_pitch", 0.0)))
-
-
 def _corr(a, b) -> float:
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     ok = np.isfinite(a) & np.isfinite(b)
@@ -247,14 +234,15 @@ def _corr(a, b) -> float:
 
 # ---------------------------------------------------------------------------------- one spot
 def preprocess_spot(session_dir, spot_name: str, out_folder, params: PreprocessParams, *,
-                    truth_room=None, progress: Callable[[str], None] | None = None, fingerprint: str | None = None) -> dict:
+                    evaluation_room=None, progress: Callable[[str], None] | None = None,
+                    fingerprint: str | None = None) -> dict:
     """Preprocess one complete spot into ``out_folder`` (no skip check; see :func:`preprocess_session`).
 
-    ``truth_room``: the session's virtual room (``VirtualRoom``) for the ground-truth metrics, or None.
-    Returns the spot's summary (points, seconds, metrics).
+    ``evaluation_room``: the room to evaluate the spot against (:func:`.evaluation.reference_room`),
+    or None.  Returns the spot's summary (points, seconds, metrics).
     """
-    from ..calibration import load_calibration
-    from ..session import load_spot
+    from ..scanner.calibration import load_calibration
+    from ..scanner.session import load_spot
 
     session_dir, out = Path(session_dir), Path(out_folder)
     say = progress or (lambda _line: None)
@@ -276,7 +264,7 @@ def preprocess_spot(session_dir, spot_name: str, out_folder, params: PreprocessP
     psi = np.radians(np.asarray(scan.head_angle_deg, dtype=np.float64))
     full = is_full_turn(psi)
     lrf_offset = np.asarray(cal.lrf.offset_m, dtype=np.float64)
-    pose = _pose_dict(scan.meta.get("pose_truth"))
+    reference = evaluation.truth_for_spot(scan)
     stage("load", t0)
 
     # -- thesis 3.2.3: trilateral filter on the native grid, guided by the intensity image
@@ -299,7 +287,7 @@ def preprocess_spot(session_dir, spot_name: str, out_folder, params: PreprocessP
     pparams = params.panorama_params()
     centre = panorama_centre(cal)
     dist_img = distance_image(P, valid, centre) if params.depth_aware else None
-    pano = stitch_panorama(scan.frames, cal, pparams, distance=dist_img, keep_uncompensated=truth_room is not None)
+    pano = stitch_panorama(scan.frames, cal, pparams, distance=dist_img, keep_uncompensated=evaluation_room is not None)
     stage("panorama", t0)
 
     t0 = time.perf_counter()
@@ -307,14 +295,9 @@ def preprocess_spot(session_dir, spot_name: str, out_folder, params: PreprocessP
     colours, covered = sample_panorama(fill_uncovered(srgb, pano.coverage), P, centre, coverage=pano.coverage)
     keep = valid & (front_half_mask(psi, P.shape[1]) if params.cloud_half == "front" else True)
     cloud = from_grid(P, keep, N, colours)
-    M = spot_pose_matrix(pose) if pose else None
     comment = f"quake preprocessed spot {spot_name}; frame scanner-base; normals face the scanner"
     write_ply(cloud, out / "cloud.ply", comment=comment)
-    if M is not None:
-        cw = PointCloud(cloud.points @ M[:3, :3].T + M[:3, 3], cloud.colors,
-                        (cloud.normals.astype(np.float64) @ M[:3, :3].T).astype(np.float32), None,
-                        cloud.scanline, cloud.step)
-        write_ply(cw, out / "cloud_world.ply", comment=f"quake preprocessed spot {spot_name}; frame world (pose_truth)")
+    evaluation.write_world_cloud(reference, cloud, out, spot_name)
     stage("cloud", t0)
 
     t0 = time.perf_counter()
@@ -323,7 +306,7 @@ def preprocess_spot(session_dir, spot_name: str, out_folder, params: PreprocessP
                normals=N.astype(np.float32), normals_valid=n_ok, colors=colours.astype(np.uint8),
                colour_covered=covered, head_angle_deg=np.asarray(scan.head_angle_deg, dtype=np.float64),
                intensity=np.asarray(scan.intensity, dtype=np.int32), lrf_offset=lrf_offset,
-               cloud_mask=keep, world_from_base=(M if M is not None else np.full((4, 4), np.nan)))
+               cloud_mask=keep, **evaluation.grid_arrays(reference))
     vh = int(params.view_height)
     dist_m = np.where(valid, filt_mm * 1e-3, np.nan)
     _write_png(out / "distance.png", equirect_view(_scaled8(dist_m, valid), psi, 2 * vh, vh))
@@ -345,20 +328,19 @@ def preprocess_spot(session_dir, spot_name: str, out_folder, params: PreprocessP
         "alpha_vs_inverse_exposure_gain_r": [_corr(pano.alpha[:, c], inv_eg[:, c]) for c in range(3)],
         "seconds": dict(secs, core=core_seconds),
     }
-    if truth_room is not None and scan.meta.get("pose_truth"):
+    if evaluation_room is not None and reference is not None:
         t0 = time.perf_counter()
-        metrics["truth"] = _truth_metrics(truth_room, scan, cal, psi, lrf_offset, P, valid, N, filt_mm, pano,
-                                          dist_img, full)
-        stage("truth", t0)
-        metrics["seconds"]["truth"] = secs["truth"]
+        metrics[evaluation.STAGE] = evaluation.truth_metrics(evaluation_room, reference, scan, cal, psi, lrf_offset,
+                                                             P, valid, N, filt_mm, pano, dist_img, full)
+        stage(evaluation.STAGE, t0)
+        metrics["seconds"][evaluation.STAGE] = secs[evaluation.STAGE]
     metrics["seconds"]["total"] = round(time.perf_counter() - t_all, 3)
     write_json_atomic(out / "metrics.json", json_safe(metrics))
 
-    files = list(ARTIFACTS) + (["cloud_world.ply"] if M is not None else [])
+    files = list(ARTIFACTS) + evaluation.output_files(reference)
     info = {"format": OUT_FORMAT, "version": PIPELINE_VERSION, "spot": spot_name, "status": "complete",
             "fingerprint": fingerprint, "params": params.to_dict(), "files": files,
-            "frame": "scanner-base", "world_from_base": M.tolist() if M is not None else None,
-            "pose_truth": scan.meta.get("pose_truth"),
+            "frame": "scanner-base", **evaluation.spot_info(reference, scan),
             "panorama": {"width": pano.width, "height": pano.height, "centre_base_m": pano.centre.tolist(),
                          "convention": "equirect_directions: column 0 azimuth 180 deg, azimuth decreasing to the "
                                        "right, row 0 elevation +90 deg; base frame"},
@@ -367,95 +349,6 @@ def preprocess_spot(session_dir, spot_name: str, out_folder, params: PreprocessP
     say(f"preprocess {spot_name}: done, {len(cloud)} points, {metrics['seconds']['total']:.1f} s")
     return {"spot": spot_name, "skipped": False, "points": len(cloud), "seconds": metrics["seconds"]["total"],
             "metrics": metrics}
-
-
-def _truth_metrics(room, scan, cal, psi, lrf_offset, P, valid, N, filt_mm, pano, dist_img, full) -> dict:
-    """Ground-truth comparisons of an emulated spot (module docstring; thesis Figs. 3.16-3.20)."""
-    pose = _pose_dict(scan.meta["pose_truth"])
-    M = spot_pose_matrix(pose)
-    R, t = M[:3, :3], M[:3, 3]
-    K, S = P.shape[:2]
-    d_base = beam_directions(psi, S)
-    o_base = ray_origins(psi, None, lrf_offset)
-    o_world = o_base @ R.T + t
-    hits = room.cast(np.repeat(o_world, S, axis=0), (d_base.reshape(-1, 3) @ R.T), with_albedo=False)
-    t_true = np.asarray(hits.t, dtype=np.float64).reshape(K, S)
-    hit = np.isfinite(t_true)
-    obj = np.asarray(hits.object_index).reshape(K, S)
-    n_true = (np.asarray(hits.normal, dtype=np.float64).reshape(K, S, 3)) @ R      # world -> base
-    P_true = o_base[:, None, :] + t_true[..., None] * d_base
-    raw_valid = scan.ranges_mm >= cal.lrf.dmin_mm
-    P_raw, _ = grid_points(scan.ranges_mm, psi, None, lrf_offset, dmin_mm=cal.lrf.dmin_mm)
-    N_raw, _ = grid_normals(P_raw, raw_valid, o_base, wrap_rows=full)
-    planar = _planar_mask(obj, n_true, hit, wrap_rows=full)
-    e_f = normal_angle_errors(N, n_true, planar & valid)
-    e_r = normal_angle_errors(N_raw, n_true, planar & raw_valid)
-
-    def stats(e):
-        return {"n": int(e.size), "median_deg": float(np.median(e)) if e.size else None,
-                "mean_deg": float(e.mean()) if e.size else None,
-                "p95_deg": float(np.percentile(e, 95)) if e.size else None}
-
-    dist_f = np.where(valid, filt_mm, np.nan)
-    dist_r = np.where(raw_valid, scan.ranges_mm.astype(np.float64), np.nan)
-    ids = np.where(hit, obj + 10, -1)      # edge_migration: ids >= 0 for surfaces, < 0 for misses
-    out = {
-        "normals_planar_filtered": stats(e_f), "normals_planar_raw": stats(e_r),
-        "range_error_filtered_mm": range_errors(dist_f, t_true * 1e3, valid & hit),
-        "range_error_raw_mm": range_errors(dist_r, t_true * 1e3, raw_valid & hit),
-        "range_error_planar_filtered_mm": range_errors(dist_f, t_true * 1e3, valid & planar),
-        "range_error_planar_raw_mm": range_errors(dist_r, t_true * 1e3, raw_valid & planar),
-        "edge_migration_filtered": edge_migration(P, ids, P_true, valid, origin=o_base.mean(axis=0)),
-        "edge_migration_raw": edge_migration(P_raw, ids, P_true, raw_valid, origin=o_base.mean(axis=0)),
-    }
-    # panorama: radiance truth from the panorama centre, same lighting model as the camera
-    geo_rows = _rows_of_interest(pano)
-    tr = truth_equirect(room, _world_spot(scan.name, scan.meta["pose_truth"]), cal, pano.height, rows=geo_rows)
-    mask = pano.coverage & ~pano.saturated & ~tr["emissive"] & np.isfinite(tr["distance"])
-    out["panorama_colour_error_after"] = colour_error(pano.linear, tr["radiance"], mask)
-    if pano.linear_uncompensated is not None:
-        out["panorama_colour_error_before"] = colour_error(pano.linear_uncompensated, tr["radiance"], mask)
-    out["panorama_misregistration_direction_only"] = parallax_misregistration(
-        cal, pano.head_angles_deg, pano.height, tr["distance"], None, pano.params)
-    if dist_img is not None:
-        out["panorama_misregistration_depth_aware"] = parallax_misregistration(
-            cal, pano.head_angles_deg, pano.height, tr["distance"], dist_img, pano.params)
-    return out
-
-
-def _planar_mask(obj, n_true, hit, *, radius: int = 3, max_angle_deg: float = 2.0,
-                 wrap_rows: bool = False) -> np.ndarray:
-    """Pixels on the room shell (walls, floor, ceiling) whose whole (2r+1)² window lies on the same
-    plane: same object, true normals within ``max_angle_deg`` — "planar surfaces", away from
-    corners and from the edges of furniture (where Eq. 3.4 mixes surfaces by construction)."""
-    K, S = obj.shape
-    ok = hit & (obj == -1)
-    cos_max = math.cos(math.radians(max_angle_deg))
-    n = np.where(hit[..., None], n_true, 0.0)
-    for dy in range(-radius, radius + 1):
-        for dx in range(-radius, radius + 1):
-            if dy == 0 and dx == 0:
-                continue
-            on = np.roll(n, (-dy, -dx), axis=(0, 1))
-            oo = np.roll(ok, (-dy, -dx), axis=(0, 1))
-            same = oo & (np.einsum("ijk,ijk->ij", n, on) >= cos_max)
-            # rolled-in values across the grid's ends are not neighbours (rows: unless a full turn)
-            if dx > 0:
-                same[:, S - dx:] = False
-            elif dx < 0:
-                same[:, :-dx] = False
-            if not wrap_rows:
-                if dy > 0:
-                    same[K - dy:] = False
-                elif dy < 0:
-                    same[:-dy] = False
-            ok &= same
-    return ok
-
-
-def _rows_of_interest(pano) -> tuple[int, int]:
-    rows = np.nonzero(pano.coverage.any(axis=1))[0]
-    return (int(rows[0]), int(rows[-1]) + 1) if rows.size else (0, pano.height)
 
 
 # ---------------------------------------------------------------------------------- session
@@ -470,12 +363,6 @@ def _is_done(folder: Path, fingerprint: str) -> bool:
     if info.get("status") != "complete" or info.get("fingerprint") != fingerprint:
         return False
     return all((folder / f).exists() for f in info.get("files", ARTIFACTS))
-
-
-@functools.lru_cache(maxsize=2)
-def _truth_room(room_json: str, mtime_ns: int):
-    from ..world import build_room, load_room_spec
-    return build_room(load_room_spec(room_json))
 
 
 def preprocess_session(session_dir, out_dir, spots: Iterable[str] | None = None, *, panorama_height: int = 1024,
@@ -500,15 +387,15 @@ def preprocess_session(session_dir, out_dir, spots: Iterable[str] | None = None,
     cloud_half : "front" (a full turn keeps the α >= 0 half-plane) or "both".
     view_height : rows of the display-only equirect views.
     panorama : extra :class:`~.panorama.PanoramaParams` fields (e.g. ``{"max_angle_deg": 60}``).
-    truth_metrics : compare with the virtual room's ground truth; None = when the session has a
-        ``room.json`` and the spot a ``pose_truth``.
+    truth_metrics : evaluate the spots against the emulator's ground truth (:mod:`.evaluation`);
+        None = where the session and the spot have one.
     force : redo spots even when their fingerprint matches.
     progress : callable receiving one line per stage per spot (default: stderr); None for silence.
 
     Returns ``{"session", "out_dir", "spots": [{"spot", "skipped", "points", "seconds", "metrics"
     | "reason"}], "seconds"}``; the same summary is written to ``out_dir/summary.json``.
     """
-    from ..session import ScanSession
+    from ..scanner.session import ScanSession
     t0 = time.perf_counter()
     session_dir, out_dir = Path(session_dir), Path(out_dir)
     session = ScanSession.open(session_dir)
@@ -519,10 +406,7 @@ def preprocess_session(session_dir, out_dir, spots: Iterable[str] | None = None,
                               view_height=int(view_height),
                               panorama=tuple(sorted((panorama or {}).items())))
     params.panorama_params()          # validate before any work
-    room_json = session_dir / "room.json"
-    want_truth = room_json.exists() if truth_metrics is None else bool(truth_metrics)
-    if want_truth and not room_json.exists():
-        raise PreprocessError("truth metrics need the session's room.json (emulated sessions only)", room_json)
+    want_evaluation = evaluation.truth_wanted(session_dir, truth_metrics)
     say = progress or (lambda _line: None)
     out_dir.mkdir(parents=True, exist_ok=True)
     results = []
@@ -538,9 +422,9 @@ def preprocess_session(session_dir, out_dir, spots: Iterable[str] | None = None,
                 results.append({"spot": name, "skipped": True, "reason": status})
                 continue
             spot_meta = json.loads((session_dir / "spots" / name / "spot.json").read_text(encoding="utf-8"))
-            truth_here = want_truth and bool(spot_meta.get("meta", {}).get("pose_truth"))
+            evaluate = evaluation.spot_has_truth(want_evaluation, spot_meta)
             t_fp = time.perf_counter()
-            fp = spot_fingerprint(session_dir, name, params, with_truth=truth_here)
+            fp = spot_fingerprint(session_dir, name, params, with_truth=evaluate)
             folder = out_dir / name
             if not force and _is_done(folder, fp):
                 say(f"preprocess {name}: up to date (fingerprint {fp[:12]}, checked in "
@@ -550,8 +434,8 @@ def preprocess_session(session_dir, out_dir, spots: Iterable[str] | None = None,
                 results.append({"spot": name, "skipped": True, "reason": "up to date", "points": info.get("points"),
                                 "seconds": 0.0, "metrics": metrics})
                 continue
-            room = _truth_room(str(room_json), room_json.stat().st_mtime_ns) if truth_here else None
-            results.append(preprocess_spot(session_dir, name, folder, params, truth_room=room, progress=progress,
+            room = evaluation.reference_room(session_dir) if evaluate else None
+            results.append(preprocess_spot(session_dir, name, folder, params, evaluation_room=room, progress=progress,
                                            fingerprint=fp))
         summary = {"session": str(session_dir), "out_dir": str(out_dir), "spots": results,
                    "seconds": round(time.perf_counter() - t0, 3)}
@@ -573,17 +457,6 @@ class PreprocessedSpot:
     def cloud(self) -> PointCloud:
         """The point cloud in the scanner-base frame."""
         return read_point_cloud(self.folder / "cloud.ply")
-
-    @functools.cached_property
-    def cloud_world(self) -> PointCloud | None:
-        """The same points in the world frame (sessions with a true pose), else None."""
-        p = self.folder / "cloud_world.ply"
-        return read_point_cloud(p) if p.exists() else None
-
-    @property
-    def world_from_base(self) -> np.ndarray | None:
-        m = self.info.get("world_from_base")
-        return np.asarray(m, dtype=np.float64) if m is not None else None
 
     @functools.cached_property
     def panorama(self) -> dict:
@@ -632,9 +505,10 @@ def load_clouds(paths: Sequence, *, frame: str = "base") -> list[PointCloud]:
     """Point clouds from our PLYs, preprocessed spot folders and real scans (PCD / PLY) alike.
 
     Each path is a ``.ply`` or ``.pcd`` file (read by
-    :func:`~quake_addon.scanner.preprocess.point_cloud.read_point_cloud`, the one code path for
+    :func:`~quake_addon.preprocess.point_cloud.read_point_cloud`, the one code path for
     all point-cloud files), or a preprocessed spot folder, whose ``cloud.ply`` (``frame="base"``)
-    or ``cloud_world.ply`` (``frame="world"``) is read.
+    is read; ``frame="world"`` reads the folder's world-frame copy instead, which only an
+    evaluated spot has (:func:`.evaluation.world_cloud_file`).
     """
     if frame not in ("base", "world"):
         raise ValueError(f"frame must be 'base' or 'world', got {frame!r}")
@@ -642,9 +516,11 @@ def load_clouds(paths: Sequence, *, frame: str = "base") -> list[PointCloud]:
     for p in paths:
         p = Path(os.fspath(p))
         if p.is_dir():
-            name = "cloud.ply" if frame == "base" else "cloud_world.ply"
-            if not (p / name).exists():
-                raise PreprocessError(f"no {name} in this folder (not a preprocessed spot, or no true pose)", p)
-            p = p / name
+            if frame == "world":
+                p = evaluation.world_cloud_file(p)
+            elif (p / "cloud.ply").exists():
+                p = p / "cloud.ply"
+            else:
+                raise PreprocessError("no cloud.ply in this folder (not a preprocessed spot)", p)
         out.append(read_point_cloud(p))
     return out

@@ -20,6 +20,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from ..geometry import rot_x, rot_y, rot_z
+
 STEPS = 1081
 FRONT_STEP = 540
 STEPS_PER_TURN = 1440
@@ -50,21 +52,6 @@ def beam_directions(head_angles_rad, steps: int = STEPS, front_step: int = FRONT
     out[..., 1] = np.sin(psi)[:, None] * sa[None, :]
     out[..., 2] = ca[None, :]
     return out
-
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
 def _get(pose, name, default=None):
@@ -109,7 +96,7 @@ def spot_pose_matrix(spot_pose=None) -> np.ndarray:
         roll = float(tilt[0]) if roll is None else roll
         pitch = float(tilt[1]) if pitch is None else pitch
     m = np.eye(4)
-    m[:3, :3] = _rot_z(yaw) @ _rot_y(pitch or 0.0) @ _rot_x(roll or 0.0)
+    m[:3, :3] = rot_z(yaw) @ rot_y(pitch or 0.0) @ rot_x(roll or 0.0)
     m[:3, 3] = loc
     return m
 

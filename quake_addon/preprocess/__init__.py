@@ -9,9 +9,13 @@ resampled; equirectangular views are for display only.
 - :mod:`.trilateral_filter`: the filter, a Gaussian baseline, and filter-quality metrics.
 - :mod:`.normals`: Eq. 3.4 normals, colour-coded normal images, angle errors.
 - :mod:`.point_cloud`: :class:`PointCloud`, PLY writing, PLY / PCD reading.
+- :mod:`.panorama`: stitching the camera frames into an equirectangular panorama (3.2.2).
+- :mod:`.pipeline`: a whole scan session, spot by spot, into the reconstruction's inputs.
+- :mod:`.evaluation`: the checks against an emulated session's ground truth (the only module here
+  that reads it).
 
 The re-exported function ``trilateral_filter`` hides the module of the same name as an attribute of
-this package; ``from quake_addon.scanner.preprocess.trilateral_filter import ...`` still works.
+this package; ``from quake_addon.preprocess.trilateral_filter import ...`` still works.
 """
 from .normals import grid_normals, normal_angle_errors, normal_image
 from .point_cloud import PointCloud, PointCloudError, from_grid, read_point_cloud, write_ply

@@ -8,7 +8,7 @@ feature matching.  Here:
 1. **Geometry (inverse warp).**  The panorama is a view from one centre of projection, the
    *panorama centre*: the rotation axis at the camera's height, ``c = (0, 0, camera.offset_m[2])``
    in the scanner-base frame.  Its pixel (row, column) looks along base-frame azimuth θ and
-   elevation φ of :func:`~quake_addon.scanner.preprocess.range_geometry.equirect_directions`
+   elevation φ of :func:`~quake_addon.preprocess.range_geometry.equirect_directions`
    (column 0 at azimuth 180°, azimuth decreasing to the right, row 0 straight up; width = 2 x
    height), the same convention as the LRF's ``equirect_view``, so panorama, distance and normal
    images line up pixel for pixel.  For each panorama pixel and each frame i whose field of view
@@ -66,8 +66,9 @@ Metrics (thesis 3.2.2's claims made measurable):
   frames' images of the same pixels cancels the scene's own texture, so what remains is exactly
   the colour jump a seam shows (plus noise and residual misregistration).
 - :func:`colour_error`: against a ground-truth equirect of the virtual room ray-cast from the
-  panorama centre (:func:`truth_equirect`), after one per-channel global gain fit (absolute
-  exposure and white balance are unobservable: Π α = 1 fixes only ratios).  The truth is the
+  panorama centre (:func:`~quake_addon.preprocess.evaluation.truth_equirect`), after one
+  per-channel global gain fit (absolute exposure and white balance are unobservable: Π α = 1
+  fixes only ratios).  The truth is the
   scene *radiance* under the camera model's lighting (albedo x irradiance), not the bare albedo:
   the panorama measures radiance, and comparing it with albedo would count shading as error.
 - :func:`parallax_misregistration`: the angle between the camera ray a panorama pixel was
@@ -85,12 +86,13 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ..geometry import rot_z
 from .range_geometry import equirect_directions
 
 __all__ = ["PanoramaParams", "Panorama", "stitch_panorama", "gaussian_weights", "blend_weights",
            "frame_head_angles_deg", "devignette", "panorama_centre", "distance_image", "solve_colour_multipliers",
            "srgb8", "equirect_pixel", "sample_panorama", "fill_uncovered", "parallax_misregistration",
-           "colour_error", "truth_equirect", "load_frame", "save_panorama"]
+           "colour_error", "load_frame", "save_panorama"]
 
 TWO_PI = 2.0 * math.pi
 
@@ -295,7 +297,7 @@ def devignette(image, calibration, max_angle_deg: float = 65.0, exponent: float 
     invalid (0).  The stitcher does the same on the warped samples (dividing by the cos⁴ of the
     ray it projected); this full-frame form is for inspection and tests.
     """
-    from ..calibration import ray_angles
+    from ..scanner.calibration import ray_angles
     img = load_frame(image)
     theta = ray_angles(calibration)
     valid = theta <= math.radians(max_angle_deg)
@@ -308,7 +310,7 @@ def devignette(image, calibration, max_angle_deg: float = 65.0, exponent: float 
 def equirect_pixel(directions, height: int) -> tuple[np.ndarray, np.ndarray]:
     """Continuous (column x, row y) of base-frame directions (..., 3) in a (height, 2·height) equirect.
 
-    Inverse of :func:`~quake_addon.scanner.preprocess.range_geometry.equirect_directions`: pixel
+    Inverse of :func:`~quake_addon.preprocess.range_geometry.equirect_directions`: pixel
     centres at integers, x = (π − θ) W / 2π − 0.5 (wraps modulo W), y = (π/2 − φ) H / π − 0.5.
     """
     d = np.asarray(directions, dtype=np.float64)
@@ -384,7 +386,7 @@ def distance_image(points, valid=None, centre=(0.0, 0.0, 0.0), height: int = 256
     """Equirect distance image (height, 2·height) float32 metres from ``centre`` of 3D points.
 
     For the depth-aware warp: every point (e.g. the LRF grid of
-    :func:`~quake_addon.scanner.preprocess.range_geometry.grid_points`, base frame) is splatted into
+    :func:`~quake_addon.preprocess.range_geometry.grid_points`, base frame) is splatted into
     the pixel of its direction from the panorama centre, keeping the nearest (the surface in
     front wins at edges).  Holes of up to ``fill_px`` pixels (dropouts, the gaps between
     scanlines near the horizon at fine resolutions) take the nearest filled pixel's distance; the
@@ -495,11 +497,6 @@ class _Band:
     sat: np.ndarray | None = None       # (h, n) bool
 
 
-def _rz(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 class _Geometry:
     """Panorama grid + calibration: computes each frame's band and its camera-frame rays."""
 
@@ -549,7 +546,7 @@ class _Geometry:
         d[..., 0] = self.cos_phi[:, None] * ca[None, :]
         d[..., 1] = self.cos_phi[:, None] * sa[None, :]
         d[..., 2] = self.sin_phi[:, None]
-        rz = _rz(band.psi)
+        rz = rot_z(band.psi)
         if inv_depth is not None:
             # direction of X − C_i with X = c + ρ d:  d + (c − C_i) / ρ  (scaled by 1/ρ)
             cam_centre = rz @ self.offset
@@ -560,7 +557,7 @@ class _Geometry:
 
     def project(self, pc: np.ndarray, th: np.ndarray):
         """Pixels (u, v) float32 of camera-frame rays and whether each is usable."""
-        from ..calibration import project
+        from ..scanner.calibration import project
         uv = project(self.cal, pc.reshape(-1, 3)).reshape(*pc.shape[:-1], 2)
         u, v = uv[..., 0], uv[..., 1]
         ok = (th <= self.theta_max) & np.isfinite(u) & np.isfinite(v)
@@ -837,7 +834,7 @@ def _nanmean(a) -> float:
     return float(np.nanmean(a)) if np.isfinite(a).any() else float("nan")
 
 
-# --------------------------------------------------------------------------- ground truth
+# ---------------------------------------------------------- comparisons with a reference
 def parallax_misregistration(calibration, head_angles_deg, height: int, true_distance: np.ndarray,
                              distance: np.ndarray | None = None,
                              params: PanoramaParams | None = None) -> dict:
@@ -846,8 +843,8 @@ def parallax_misregistration(calibration, head_angles_deg, height: int, true_dis
     For every panorama pixel and every frame that samples it, the angle between the camera ray
     the warp used (direction only, or the depth-aware ray with ``distance``) and the ray from that
     camera to the true surface point ``c + ρ_true d`` (``true_distance``, (H, 2H) metres from the
-    panorama centre, e.g. :func:`truth_equirect`'s).  Per pixel the angles are averaged with the
-    blending weights.  Returns mean, median, p95 and max in degrees and in panorama pixels, over
+    panorama centre, e.g. :func:`~quake_addon.preprocess.evaluation.truth_equirect`'s).  Per pixel
+    the angles are averaged with the blending weights.  Returns mean, median, p95 and max in degrees and in panorama pixels, over
     covered pixels with a finite true distance.
     """
     params = dataclasses.replace(params or PanoramaParams(), height=int(height))
@@ -912,63 +909,10 @@ def colour_error(estimate, truth, mask=None) -> dict:
             "nmae_per_channel": nmae_c.tolist(), "gains": g.tolist(), "srgb_mae": s_mae}
 
 
-def truth_equirect(room, spot, calibration, height: int, *, camera_params=None, centre=None,
-                   rows: tuple[int, int] | None = None) -> dict:
-    """Ground-truth equirect of a virtual room from the panorama centre (ray casting).
-
-    ``spot``: the scan spot's true pose (an object with ``location``, ``yaw``, ``tilt_roll``,
-    ``tilt_pitch``, e.g. a world ``ScanSpot``).  The panorama's base-frame directions are turned
-    into the world, cast from ``world_from_base · centre`` (default :func:`panorama_centre`), and
-    shaded by the camera model's own renderer (``camera_params``, default
-    :class:`~quake_addon.scanner.sensors.camera_model.CameraModelParams`; shadows, ambient, lights),
-    so ``radiance`` is what a perfect camera at the panorama centre would see, up to scale.
-    Returns (H, 2H) arrays: ``radiance`` and ``albedo`` (float32 RGB), ``distance`` (m, inf on a
-    miss), ``object`` (object index), ``emissive`` (bool).  ``rows`` = (r0, r1) renders only those
-    rows (the rest are NaN / inf) to save time.
-    """
-    from ..calibration import world_from_base
-    from ..sensors.camera_model import CameraModelParams, WideAngleCamera
-
-    h, w = int(height), 2 * int(height)
-    r0, r1 = rows if rows is not None else (0, h)
-    theta, phi = equirect_directions(w, h)
-    phi = phi[r0:r1]
-    d = np.stack([np.cos(phi)[:, None] * np.cos(theta)[None, :], np.cos(phi)[:, None] * np.sin(theta)[None, :],
-                  np.broadcast_to(np.sin(phi)[:, None], (phi.size, w))], axis=-1).reshape(-1, 3)
-    R, t = world_from_base(spot)
-    c = panorama_centre(calibration) if centre is None else np.asarray(centre, dtype=np.float64)
-    origin = t + R @ c
-    dirs = (d @ R.T).astype(np.float32)
-
-    class _EquirectCamera(WideAngleCamera):
-        # The camera model renders along its own pixel rays; here along the panorama's rays, with
-        # the same shading code (its _cast_view is the single place rays are made).
-        def _cast_view(self, room_, spot_, head_angle_rad):
-            return room_.cast(origin, dirs), dirs
-
-    cam = _EquirectCamera(calibration, camera_params or CameraModelParams())
-    cam.height, cam.width = r1 - r0, w
-    rendered = cam._render(room, spot, 0.0)
-    hits = rendered["hits"]
-    out_r = np.full((h, w, 3), np.nan, np.float32)
-    out_a = np.full((h, w, 3), np.nan, np.float32)
-    dist = np.full((h, w), np.inf, np.float64)
-    obj = np.full((h, w), -3, np.int32)
-    emis = np.zeros((h, w), bool)
-    out_r[r0:r1] = rendered["radiance"]
-    out_a[r0:r1] = np.asarray(hits.albedo, np.float32).reshape(r1 - r0, w, 3)
-    tt = np.asarray(hits.t, np.float64).reshape(r1 - r0, w)
-    dist[r0:r1] = np.where(np.isfinite(tt), tt, np.inf)
-    obj[r0:r1] = np.asarray(hits.object_index).reshape(r1 - r0, w)
-    emis[r0:r1] = np.asarray(hits.emissive, bool).reshape(r1 - r0, w)
-    return {"radiance": out_r, "albedo": out_a, "distance": dist, "object": obj, "emissive": emis,
-            "origin_world": origin}
-
-
 def save_panorama(pano: Panorama, png_path, npz_path=None) -> None:
     """Write the 8-bit sRGB PNG and (optionally) the float npz, each atomically."""
     import cv2
-    from ...atomic import atomic_path
+    from ..atomic import atomic_path
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(pano.srgb8()[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 3])
     if not ok:
         raise ValueError("PNG encoding of the panorama failed")

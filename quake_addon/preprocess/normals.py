@@ -62,10 +62,10 @@ def grid_normals(P, valid=None, origin=(0.0, 0.0, 0.0), *, wrap_rows: bool = Fal
     Parameters
     ----------
     P : points in metres (NaN where invalid), from
-        :func:`~quake_addon.scanner.preprocess.range_geometry.grid_points` on filtered ranges.
+        :func:`~quake_addon.preprocess.range_geometry.grid_points` on filtered ranges.
     valid : optional mask; defaults to the finite points.
     origin : the scanner position (3,), or per scanline (K, 3) / per pixel (K, steps, 3), e.g. from
-        :func:`~quake_addon.scanner.preprocess.range_geometry.ray_origins`.
+        :func:`~quake_addon.preprocess.range_geometry.ray_origins`.
     wrap_rows : the first and last scanlines are neighbours (a full 360° turn).
     max_incidence_deg, jump_floor_m : the depth-jump test (module docstring).
     min_baseline_deg, max_row_stride : near the zenith (α → 0) the beams of neighbouring scanlines
@@ -132,7 +132,7 @@ def normal_image(normals, valid=None, background=(0, 0, 0)) -> np.ndarray:
     """Colour-coded normals for inspection (thesis Figs. 3.18/3.20): XYZ → RGB, (n + 1) / 2 · 255.
 
     Returns (K, steps, 3) uint8 on the native grid; invalid normals get ``background``.  Show it as a
-    panorama with :func:`~quake_addon.scanner.preprocess.range_geometry.equirect_view`.
+    panorama with :func:`~quake_addon.preprocess.range_geometry.equirect_view`.
     """
     n = np.asarray(normals, dtype=np.float64)
     ok = np.isfinite(n).all(axis=-1)

@@ -220,7 +220,7 @@ def trilateral_filter(distance_m, intensity, valid=None, *, spatial_sigma_px: fl
     ridge_px2 : order 1 only: a small ridge on the slope (px², times the weight sum) that keeps the
         fit stable where the valid neighbours lie on a line; the slope shrinks towards 0 there.
     wrap_rows : the first and last scanlines are neighbours (a full 360° turn,
-        see :func:`~quake_addon.scanner.preprocess.range_geometry.is_full_turn`).
+        see :func:`~quake_addon.preprocess.range_geometry.is_full_turn`).
     threads : row bands filtered in parallel (default: the CPUs available, at most 8).
 
     Returns float64 metres of the input's shape.  Invalid pixels neither contribute to their
@@ -257,7 +257,7 @@ def trilateral_filter(distance_m, intensity, valid=None, *, spatial_sigma_px: fl
 def filter_ranges_mm(ranges_mm, intensity, *, dmin_mm: float = DMIN_MM, **kwargs) -> np.ndarray:
     """:func:`trilateral_filter` on raw LRF ranges (mm, error codes < DMIN): float64 mm, codes kept.
 
-    The result can go straight to :func:`~quake_addon.scanner.preprocess.range_geometry.grid_points`.
+    The result can go straight to :func:`~quake_addon.preprocess.range_geometry.grid_points`.
     """
     r = np.asarray(ranges_mm)
     valid = np.isfinite(r) & (r >= dmin_mm)

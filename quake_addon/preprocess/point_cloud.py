@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ...atomic import atomic_path
-from ...errors import QuakeError
+from ..atomic import atomic_path
+from ..errors import QuakeError
 
 __all__ = ["PointCloud", "PointCloudError", "from_grid", "write_ply", "read_point_cloud"]
 
