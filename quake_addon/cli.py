@@ -239,6 +239,26 @@ def cmd_preprocess(args) -> int:
     return 0
 
 
+def cmd_reconstruct(args) -> int:
+    from .recon.pipeline import reconstruct
+    res = reconstruct(args.clouds, Path(args.out), until=args.until, force=args.force, progress=_log)
+    lines = [f"reconstructed {len(res['scans'])} scans into {args.out}:"]
+    for name, st in res["stages"].items():
+        m = st.get("metrics", {})
+        what = {"align": lambda: f"{m.get('scans')} scans, {m.get('graph_edges')} pose-graph edges, "
+                                 f"{m.get('suspicious_scans')} suspicious",
+                "frame": lambda: f"{m.get('vertices')} vertices, {m.get('area_m2')} m², height {m.get('height_m')} m",
+                "lights": lambda: f"{m.get('lights')} lights"}[name]()
+        state = "unchanged, reused" if st.get("reused") else f"{st.get('seconds', 0):.1f} s"
+        lines.append(f"  {name}: {what} ({state})")
+    for scan, why in res["stages"]["align"].get("suspicious", {}).items():
+        lines.append(f"  check the pose of {scan}: {'; '.join(why)}")
+    if res.get("scene"):
+        lines.append(f"  scene model: {res['scene']}")
+    _emit(args, res, "\n".join(lines))
+    return 0
+
+
 def cmd_build(args) -> int:
     from .blender.experience import run_cli
     return run_cli(args, prog="quake build")
@@ -342,6 +362,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, metavar="CLOUDS")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_preprocess)
+
+    s = sub.add_parser("reconstruct", help="preprocessed scans -> scene model (thesis 3.3): alignment, room frame, "
+                                           "ceiling lights; each stage cached and reused while its inputs are unchanged")
+    s.add_argument("clouds", nargs="+", metavar="CLOUDS",
+                   help="a quake preprocess output folder, preprocessed spot folders, or point-cloud files (.ply, .pcd)")
+    s.add_argument("--out", required=True, metavar="SCENE", help="scene-model folder to write (plots in SCENE/plots)")
+    s.add_argument("--until", choices=["align", "frame", "lights"], default="lights",
+                   help="stop after this stage (default: all of them)")
+    s.add_argument("--force", action="store_true", help="redo every stage even if its inputs did not change")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_reconstruct)
 
     from .blender.experience import add_build_arguments   # bpy is imported only when `build` runs
     s = sub.add_parser("build", help="scene model + record -> experience: simulation, sound, viewer, "

@@ -58,8 +58,11 @@ def scaled_calibration(cal, scale: float):
     return dataclasses.replace(cal, camera=dataclasses.replace(cam, width=w, height=h, K=k))
 
 
-def _room(preset: str):
-    from quake_addon.scanner.world import build_room, preset_spec
+def _room(preset):
+    """The virtual room of a preset name or of a room-spec document (dict)."""
+    from quake_addon.scanner.world import build_room, parse_room_spec, preset_spec
+    if isinstance(preset, dict):
+        return build_room(parse_room_spec(preset, "<test room spec>"))
     return build_room(preset_spec(preset))
 
 
@@ -72,7 +75,8 @@ def _render_worker(args):
     from quake_addon.scanner.sensors.camera_model import CameraModelParams, WideAngleCamera
 
     preset, cal_doc, seed, spot_name, params, jobs = args
-    key = (preset, json.dumps(cal_doc, sort_keys=True), seed, json.dumps(params, sort_keys=True))
+    key = (json.dumps(preset, sort_keys=True), json.dumps(cal_doc, sort_keys=True), seed,
+           json.dumps(params, sort_keys=True))
     if _WORKER.get("key") != key:
         room = _room(preset)
         cam = WideAngleCamera(calibration_from_dict(cal_doc), CameraModelParams(**params), seed=seed)
@@ -86,11 +90,12 @@ def _render_worker(args):
     return out
 
 
-def make_session(tmp, preset: str = "tiny", turn_deg: float = 360.0, scanline_step_deg: float = 0.5,
+def make_session(tmp, preset: str | dict = "tiny", turn_deg: float = 360.0, scanline_step_deg: float = 0.5,
                  frames: bool = True, seed: int = 0, *, frame_step_deg: float = 5.0, spots=None,
                  camera_scale: float = 1.0, camera_params: dict | None = None, workers: int | None = None) -> Path:
     """Write a complete scan session of a virtual room into ``tmp`` (created) and return its path.
 
+    ``preset``: a preset name or a room-spec document (a dict, e.g. a preset's edited copy).
     ``spots``: names of the room's scan spots to capture (default all).  ``frames=False`` writes
     black frames of the calibrated size instead of rendering (a spot is complete only with all its
     frames): for tests that need the LRF data only.  ``camera_params``: :class:`CameraModelParams`
@@ -104,8 +109,10 @@ def make_session(tmp, preset: str = "tiny", turn_deg: float = 360.0, scanline_st
     tmp = Path(tmp)
     room = _room(preset)
     cal = scaled_calibration(default_calibration(seed=seed), camera_scale)
-    source = {"kind": "emulated", "description": f"direct sensor-model session of preset {preset}",
-              "fingerprint": hashlib.sha256(json.dumps([preset, seed, camera_scale]).encode()).hexdigest()[:16],
+    label = preset if isinstance(preset, str) else preset.get("name", "room spec")
+    source = {"kind": "emulated", "description": f"direct sensor-model session of preset {label}",
+              "fingerprint": hashlib.sha256(json.dumps([preset, seed, camera_scale],
+                                                       sort_keys=True).encode()).hexdigest()[:16],
               "seed": seed}
     session = ScanSession.create_or_open(tmp, source, cal)
     save_room_spec(room.spec, tmp / "room.json")

@@ -363,7 +363,8 @@ def place_viewer(model, trajectories: dict | None = None, *, posture: str = "sea
         position=tuple(float(x) for x in heads[c]), forward=tuple(float(x) for x in fwd), up=(0.0, 0.0, 1.0),
         posture=posture, eye_height=eye, visible=[ids[o] for o in np.flatnonzero(visible[c])],
         in_view=[ids[o] for o in np.flatnonzero(in_fov)], threats=threat_sets[c], score=key[0],
-        min_trajectory_distance_m=None if traj_d is None else float(traj_d[c]),
+        # no object at all: nothing comes near (inf), which JSON cannot hold: None
+        min_trajectory_distance_m=None if traj_d is None or not np.isfinite(traj_d[c]) else float(traj_d[c]),
         candidates=int(ok.sum()), fallback=fallback)
 
 

@@ -1,0 +1,263 @@
+"""The reconstruction pipeline (thesis 3.3): preprocessed scans -> scene model, stage by stage.
+
+Stages, in order (``until`` stops after one of them):
+
+``align``   (3.3.2, :mod:`.scan_alignment`): every scan's pose in one frame;
+``frame``   (3.3.3, :mod:`.room_frame`): the room frame polygon and height, which also fixes the
+            scene's coordinates (walls along X/Y, floor z = 0);
+``lights``  (3.3.4, :mod:`.ceiling_lights`): point lights under the ceiling.
+
+From ``frame`` on the output folder is a valid scene model (``docs/scene_model.md``): the room
+frame, its Z range, an extruded shell mesh and box colliders per wall, floor and ceiling, the
+lights, the scan spots with their poses, and provenance with every stage's parameters and
+metrics.  Objects come with Reconstruction II (3.3.5-3.3.8); until then the model has none.
+
+Caching: each stage's result is kept in ``OUT/recon/<stage>.json`` with a key (a hash of the
+scans' keys, the stage's parameters, the keys of the stages before it and
+:data:`RECON_VERSION`); a stage whose key matches is reused, so re-running with changed light
+parameters redoes the lights only.  ``force`` redoes everything.
+
+Atomicity: every file is written to a temporary name and renamed; the shell mesh's file name
+carries a hash of its content, and ``scene.json`` is written last, so an interrupted run leaves
+the previous scene (and the meshes it names) untouched; meshes no scene names any more are
+removed after the new ``scene.json`` is in place.  A lock file serialises runs on one folder.
+
+Plots (``OUT/plots/``): see :mod:`.plots` and :func:`.ceiling_lights.plot_lights`.
+``OUT/recon/merged_cloud.ply``: the merged cloud (2 cm average) in the room frame, for viewers.
+"""
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import hashlib
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .. import __version__
+from ..atomic import json_safe, remove_stale_temporaries, write_json_atomic
+from ..geometry import apply_transform, matrix_to_quat
+from ..preprocess.point_cloud import PointCloud, write_ply
+from ..scene_model import (Light, Pose, Provenance, Room, ScanSpot, SceneModel, Stage, extruded_shell_mesh,
+                           room_box_colliders, save_scene_model, write_mesh)
+from . import plots
+from .ceiling_lights import LightDetection, LightParams, detect_lights, plot_lights
+from .inputs import ReconError, ScanInput, load_scan_inputs
+from .room_frame import FrameParams, RoomFrame, extract_room_frame, merge_scans
+from .scan_alignment import AlignmentParams, AlignmentResult, align_scans
+
+__all__ = ["RECON_VERSION", "STAGES", "ReconParams", "reconstruct", "stderr_progress"]
+
+#: Bump when a stage's output changes for the same inputs: cached stages are then redone.
+RECON_VERSION = 1
+STAGES = ("align", "frame", "lights")
+TOOL = "quake reconstruct"
+CACHE = "recon"
+PLOTS = "plots"
+
+
+@dataclasses.dataclass(frozen=True)
+class ReconParams:
+    """Every parameter of the reconstruction (each stage's own dataclass, and the room's physics).
+
+    ``room_friction`` / ``room_restitution``: the room colliders' material (the scanner cannot
+    measure them; the defaults are those of the virtual rooms' floors); ``collider_thickness_m``:
+    thickness of the wall, floor and ceiling slabs (thick enough that nothing tunnels through).
+    ``merged_sample_m``: the merged cloud's averaging grid (frame extraction, plots, PLY).
+    """
+
+    alignment: AlignmentParams = AlignmentParams()
+    frame: FrameParams = FrameParams()
+    lights: LightParams = LightParams()
+    room_friction: float = 0.5
+    room_restitution: float = 0.1
+    collider_thickness_m: float = 0.25
+    merged_sample_m: float = 0.02
+
+
+def stderr_progress(line: str) -> None:
+    """Default progress sink: one line per step on stderr."""
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+
+
+def _key(*parts) -> str:
+    return hashlib.sha256(json.dumps(json_safe(parts), sort_keys=True, default=str).encode()).hexdigest()[:24]
+
+
+class _Cache:
+    """``OUT/recon/<stage>.json`` holding ``{"key": ..., "result": ...}``."""
+
+    def __init__(self, root: Path, force: bool):
+        self.root, self.force = root, force
+
+    def get(self, stage: str, key: str):
+        p = self.root / f"{stage}.json"
+        if self.force or not p.exists():
+            return None
+        try:
+            d = json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            return None
+        return d.get("result") if d.get("key") == key else None
+
+    def put(self, stage: str, key: str, result: dict) -> None:
+        write_json_atomic(self.root / f"{stage}.json", json_safe({"key": key, "stage": stage, "result": result}))
+
+
+# ------------------------------------------------------------------------------- scene model
+def _spot_pose(T: np.ndarray) -> Pose:
+    q = matrix_to_quat(T[:3, :3])
+    return Pose(location=tuple(float(v) for v in T[:3, 3]), rotation=tuple(float(v) for v in q))
+
+
+def _stage(name: str, params, metrics: dict, inputs: list[str]) -> Stage:
+    flat = {k: v for k, v in metrics.items() if isinstance(v, (bool, int, float, str)) and
+            not (isinstance(v, float) and not math.isfinite(v))}
+    return Stage(name=name, parameters=json_safe(dataclasses.asdict(params)), metrics=flat, inputs=inputs)
+
+
+def _write_scene(out: Path, scans: Sequence[ScanInput], align: AlignmentResult, frame: RoomFrame,
+                 lights: LightDetection | None, params: ReconParams, scan_inputs: list[str]) -> Path:
+    v, f, uv, part = extruded_shell_mesh(frame.polygon, 0.0, frame.height)
+    grey = np.full((len(v), 3), 0.8)
+    digest = hashlib.sha256(np.ascontiguousarray(v).tobytes() + np.ascontiguousarray(f).tobytes()).hexdigest()[:12]
+    shell_rel = f"meshes/room_shell_{digest}.ply"
+    write_mesh(out, shell_rel, v, f, vertex_colors=grey, uv=uv)
+    room = Room(frame=frame.polygon, z_min=0.0, z_max=frame.height, shell_mesh=shell_rel,
+                colliders=room_box_colliders(frame.polygon, 0.0, frame.height, params.collider_thickness_m),
+                friction=params.room_friction, restitution=params.room_restitution,
+                extras={"reconstruction": {"untextured": True, "face_part": "wall k = 0..n-1, floor n, ceiling n+1"}})
+    spots = []
+    for k, s in enumerate(scans):
+        T = frame.room_from_aligned @ align.poses[k]
+        extra = {"ceiling_found": bool(align.ceilings[k]["found"])}
+        if s.name in align.suspicious:
+            extra["suspicious"] = align.suspicious[s.name]
+        spots.append(ScanSpot(id=s.name, pose=_spot_pose(T), extras={"reconstruction": extra}))
+    light_list = []
+    if lights is not None:
+        for li in lights.lights:
+            light_list.append(Light(id=li["id"], type="point", position=tuple(li["position"]),
+                                    power=float(li["power_w"]), colour=(1.0, 1.0, 1.0), size=float(li["size"]),
+                                    extras={"reconstruction": {k: li[k] for k in ("area_m2", "shape", "extent")
+                                                               if k in li}}))
+    stages = [_stage("alignment", params.alignment, align.metrics(), scan_inputs),
+              _stage("room_frame", params.frame, frame.metrics, ["recon/align.json"])]
+    if lights is not None:
+        stages.append(_stage("ceiling_lights", params.lights, lights.metrics, ["recon/frame.json"]))
+    model = SceneModel(room=room, provenance=Provenance.new(TOOL, __version__, stages), lights=light_list,
+                       objects=[], scan_spots=spots,
+                       extras={"reconstruction": {
+                           "suspicious_edges": [e for e in align.edges if e.get("flags")],
+                           "merged_cloud": f"{CACHE}/merged_cloud.ply", "plots": f"{PLOTS}/",
+                           "objects": "none yet: object extraction is thesis 3.3.5-3.3.8 (Reconstruction II)"}})
+    scene = save_scene_model(model, out)
+    for old in (out / "meshes").glob("room_shell_*.ply"):       # meshes no scene names any more
+        if old.name != Path(shell_rel).name:
+            old.unlink(missing_ok=True)
+    return scene
+
+
+# ---------------------------------------------------------------------------------- the stages
+def reconstruct(inputs, out_dir, *, until: str = "lights", params: ReconParams = ReconParams(),
+                force: bool = False, progress: Callable[[str], None] | None = stderr_progress) -> dict:
+    """Run the stages up to ``until`` on the scans named by ``inputs`` into ``out_dir`` (module docstring).
+
+    ``inputs``: a preprocessing output folder, spot folders or point-cloud files
+    (:func:`~.inputs.load_scan_inputs`).  Returns a summary (also written to
+    ``OUT/recon/summary.json``): per stage whether it was reused, its seconds and metrics; the
+    scene path when one was written.
+    """
+    if until not in STAGES:
+        raise ReconError(f"--until must be one of {', '.join(STAGES)}, got {until!r}")
+    say = progress or (lambda _line: None)
+    t_all = time.perf_counter()
+    out = Path(out_dir)
+    scans = load_scan_inputs(inputs)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / CACHE).mkdir(exist_ok=True)
+    (out / PLOTS).mkdir(exist_ok=True)
+    summary: dict = {"out": str(out), "scans": [s.name for s in scans], "stages": {}}
+    scan_inputs = [f"{s.name}: {s.source} (key {s.key})" for s in scans]
+    input_key = _key([(s.name, s.key) for s in scans])
+    with open(out / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        for d in (out, out / CACHE, out / PLOTS, out / "meshes"):
+            remove_stale_temporaries(d)
+        cache = _Cache(out / CACHE, force)
+
+        # -- align
+        t0 = time.perf_counter()
+        k_align = _key("align", RECON_VERSION, dataclasses.asdict(params.alignment), input_key)
+        cached = cache.get("align", k_align)
+        if cached is not None:
+            align = AlignmentResult.from_dict(cached)
+            say(f"align: inputs unchanged, reusing {out / CACHE / 'align.json'}")
+        else:
+            if len(scans) < 2:
+                say("align: one scan only: nothing to align")
+            align = align_scans(scans, params.alignment, progress=say)
+            cache.put("align", k_align, align.to_dict())
+        summary["stages"]["align"] = {"reused": cached is not None, "seconds": round(time.perf_counter() - t0, 3),
+                                      "metrics": align.metrics(), "suspicious": align.suspicious}
+
+        t0 = time.perf_counter()
+        merged, colours, scan_index = merge_scans(scans, align.poses, params.merged_sample_m)
+        say(f"merge: {len(merged):,} points after a {100 * params.merged_sample_m:.0f} cm average "
+            f"({time.perf_counter() - t0:.1f} s)")
+        plots.plot_similarity(align, out / PLOTS / "similarity.png")
+
+        frame = None
+        if until in ("frame", "lights"):
+            t0 = time.perf_counter()
+            k_frame = _key("frame", RECON_VERSION, dataclasses.asdict(params.frame), params.merged_sample_m, k_align)
+            cached = cache.get("frame", k_frame)
+            if cached is not None:
+                frame = RoomFrame.from_dict(cached)
+                say(f"frame: unchanged, reusing {out / CACHE / 'frame.json'}")
+            else:
+                frame = extract_room_frame(merged, params.frame, progress=say)
+                cache.put("frame", k_frame, frame.to_dict())
+            summary["stages"]["frame"] = {"reused": cached is not None,
+                                          "seconds": round(time.perf_counter() - t0, 3), "metrics": frame.metrics}
+            plots.plot_room_frame(frame, out / PLOTS / "room_frame.png")
+
+        F = frame.room_from_aligned if frame is not None else np.eye(4)
+        shown = apply_transform(F, merged)
+        plots.plot_pose_tree(align, merged, out / PLOTS / "pose_tree.png", F,
+                             frame.polygon if frame is not None else None)
+        plots.plot_merged_cloud(shown, colours, scan_index, out / PLOTS / "merged_cloud.png", align.names)
+        write_ply(PointCloud(shown, colours), out / CACHE / "merged_cloud.ply",
+                  comment=f"quake reconstruct: merged cloud, {'room' if frame is not None else 'alignment'} frame")
+
+        lights = None
+        if until == "lights":
+            t0 = time.perf_counter()
+            k_lights = _key("lights", RECON_VERSION, dataclasses.asdict(params.lights), k_frame, k_align)
+            cached = cache.get("lights", k_lights)
+            poses = [frame.room_from_aligned @ W for W in align.poses]
+            if cached is not None:
+                lights = LightDetection.from_dict(cached)
+                say(f"lights: unchanged, reusing {out / CACHE / 'lights.json'}")
+            else:
+                lights = detect_lights(scans, poses, frame.polygon, frame.height, params.lights, progress=say)
+                cache.put("lights", k_lights, lights.to_dict())
+                plot_lights(lights, frame.polygon, out / PLOTS / "lights.png")
+            summary["stages"]["lights"] = {"reused": cached is not None,
+                                           "seconds": round(time.perf_counter() - t0, 3), "metrics": lights.metrics}
+
+        if frame is not None:
+            scene = _write_scene(out, scans, align, frame, lights, params, scan_inputs)
+            summary["scene"] = str(scene)
+            say(f"scene: {scene} ({len(frame.polygon)}-vertex frame, "
+                f"{0 if lights is None else len(lights.lights)} lights, {len(scans)} scan spots)")
+        summary["plots"] = sorted(str(p) for p in (out / PLOTS).glob("*.png"))
+        summary["seconds"] = round(time.perf_counter() - t_all, 3)
+        write_json_atomic(out / CACHE / "summary.json", json_safe(summary))
+    return summary

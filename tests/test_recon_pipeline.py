@@ -1,0 +1,208 @@
+"""`quake reconstruct`: truth-blind, staged and cached, atomic; the scene it writes loads and builds.
+
+Input: a small preprocessed session of the tiny room with three spots (recon_fixtures).  Ground
+truth is read only through quake_addon.recon.evaluation, to measure the result.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from quake_addon.recon import evaluation
+from quake_addon.recon.pipeline import ReconParams, reconstruct
+from quake_addon.scene_model import load_scene_model, read_mesh
+from recon_fixtures import recon_clouds
+from session_fixtures import session_cache_root
+
+TRUTH_NAMES = ("pose_truth", "world_from_base", "cloud_world", "room.json", "labels.npz")
+
+
+@pytest.fixture(scope="module")
+def tiny3(request):
+    return recon_clouds(session_cache_root(request))
+
+
+TRUTH_KEYS = ("pose_truth", "world_from_base", "truth")
+
+
+def _drop_truth(d):
+    """The JSON value without the keys that hold (or time) the truth, at any depth."""
+    if isinstance(d, dict):
+        return {k: _drop_truth(v) for k, v in d.items() if k not in TRUTH_KEYS}
+    if isinstance(d, list):
+        return [_drop_truth(v) for v in d if v != "cloud_world.ply"]
+    return d
+
+
+def strip_truth(clouds: Path, dst: Path) -> Path:
+    """A copy of a preprocessing output with everything only the emulator knows removed."""
+    shutil.copytree(clouds, dst)
+    for spot in sorted(p for p in dst.iterdir() if p.is_dir()):
+        (spot / "cloud_world.ply").unlink(missing_ok=True)
+        for name in ("spot.json", "metrics.json"):
+            (spot / name).write_text(json.dumps(_drop_truth(json.loads((spot / name).read_text()))))
+        with np.load(spot / "range_grid.npz") as z:
+            arrays = {k: z[k] for k in z.files if k != "world_from_base"}
+        np.savez(spot / "range_grid.npz", **arrays)
+    summary = dst / "summary.json"
+    summary.unlink(missing_ok=True)
+    return dst
+
+
+@pytest.fixture(scope="module")
+def recon(tiny3, tmp_path_factory):
+    out = tmp_path_factory.mktemp("recon") / "scene"
+    summary = reconstruct([tiny3[1]], out, progress=None)
+    return out, summary
+
+
+def _comparable(scene_json: Path) -> dict:
+    d = json.loads(scene_json.read_text())
+    d["provenance"].pop("created_at")
+    for st in d["provenance"]["stages"]:
+        st["inputs"] = [i.split(":")[0] for i in st["inputs"]]          # scan names, not paths
+        st["metrics"].pop("seconds", None)
+    return d
+
+
+def test_reconstruction_is_truth_blind(tiny3, recon, tmp_path):
+    blind = strip_truth(tiny3[1], tmp_path / "clouds")
+    for p in blind.rglob("*"):
+        if p.suffix == ".json":
+            text = p.read_text()
+            assert not any(n in text for n in ("pose_truth", "world_from_base", '"truth"')), p
+    assert not list(blind.rglob("cloud_world.ply"))
+    out = tmp_path / "scene"
+    reconstruct([blind], out, progress=None)
+    a = json.loads((recon[0] / "recon" / "align.json").read_text())["result"]
+    b = json.loads((out / "recon" / "align.json").read_text())["result"]
+    assert np.allclose(a["poses"], b["poses"], atol=1e-9)
+    _assert_same(_comparable(recon[0] / "scene.json"), _comparable(out / "scene.json"))
+
+
+def _assert_same(a, b, path="scene"):
+    """Equal JSON, numbers to 1e-6 (open3d's threaded ICP sums in thread order: the last bits vary)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), path
+        for k in a:
+            _assert_same(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), path
+        for k, (x, y) in enumerate(zip(a, b)):
+            _assert_same(x, y, f"{path}[{k}]")
+    elif isinstance(a, float):
+        assert b == pytest.approx(a, rel=1e-6, abs=1e-6), path
+    else:
+        assert a == b, path
+
+
+def test_the_pipeline_source_never_names_the_truth():
+    """Outside evaluation.py the reconstruction package does not even mention the emulator's truth."""
+    for py in (ROOT / "quake_addon" / "recon").glob("*.py"):
+        if py.name.startswith(("evaluat", "metrics", "bench")):
+            continue
+        text = py.read_text()
+        for name in TRUTH_NAMES + ('"truth"', "/truth"):
+            assert name not in text, f"{py.name} mentions {name}"
+        assert "evaluation" not in text.replace("evaluation only", ""), f"{py.name} imports the evaluation"
+
+
+def test_scene_model_is_valid_and_close_to_the_truth(tiny3, recon):
+    out, summary = recon
+    model = load_scene_model(out)
+    assert model.objects == []
+    assert len(model.room.frame) == 4
+    assert {s.id for s in model.scan_spots} == {"spot_00", "spot_01", "spot_02"}
+    v, f = read_mesh(out, model.room.shell_mesh)
+    assert len(f) == 4 * 2 + 2 * 2                               # four walls, floor and ceiling
+    assert len(model.room.colliders) == 6
+    # measured against the truth (evaluation only)
+    err = evaluation.scene_errors(model, tiny3[1], tiny3[0] / "room.json")
+    assert err["poses"]["max_position_m"] < 0.01
+    assert err["frame"]["max_corner_error_m"] < 0.03
+    assert abs(err["frame"]["height_error_m"]) < 0.01
+    assert err["frame"]["iou"] > 0.98
+    assert err["lights"]["precision"] == 1.0 and err["lights"]["recall"] == 1.0
+    light = model.lights[0]
+    assert light.type == "point" and 2.3 < light.position[2] < 2.4     # a few cm below the ceiling
+    # provenance: each stage with its parameters and metrics
+    names = [s.name for s in model.provenance.stages]
+    assert names == ["alignment", "room_frame", "ceiling_lights"]
+    assert model.provenance.stages[0].parameters["similarity"]["k_rot"] == 60
+    for p in ("similarity.png", "pose_tree.png", "merged_cloud.png", "room_frame.png", "lights.png"):
+        assert (out / "plots" / p).stat().st_size > 10_000, p
+    assert (out / "recon" / "merged_cloud.ply").exists()
+
+
+def test_stages_are_cached_and_redone_only_when_their_inputs_change(tiny3, recon, tmp_path):
+    out = tmp_path / "scene"
+    shutil.copytree(recon[0], out)
+    again = reconstruct([tiny3[1]], out, progress=None)
+    assert all(st["reused"] for st in again["stages"].values())
+    params = ReconParams(lights=dataclasses.replace(ReconParams().lights, threshold_fraction=0.5))
+    changed = reconstruct([tiny3[1]], out, params=params, progress=None)
+    assert changed["stages"]["align"]["reused"] and changed["stages"]["frame"]["reused"]
+    assert not changed["stages"]["lights"]["reused"]
+    forced = reconstruct([tiny3[1]], out, force=True, progress=None)
+    assert not any(st["reused"] for st in forced["stages"].values())
+
+
+def test_until_align_writes_no_scene(tiny3, tmp_path):
+    out = tmp_path / "scene"
+    s = reconstruct([tiny3[1]], out, until="align", progress=None)
+    assert "scene" not in s and not (out / "scene.json").exists()
+    assert (out / "recon" / "align.json").exists() and (out / "plots" / "pose_tree.png").exists()
+
+
+def test_an_interrupted_run_leaves_the_previous_scene_whole(tiny3, recon, tmp_path, monkeypatch):
+    out = tmp_path / "scene"
+    shutil.copytree(recon[0], out)
+    before = (out / "scene.json").read_bytes()
+    import quake_addon.recon.pipeline as pipeline
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(pipeline, "save_scene_model", boom)
+    params = ReconParams(room_friction=0.7)                      # a different scene would be written
+    with pytest.raises(KeyboardInterrupt):
+        reconstruct([tiny3[1]], out, params=params, force=True, progress=None)
+    assert (out / "scene.json").read_bytes() == before
+    model = load_scene_model(out)                                # and every file it names is there
+    read_mesh(out, model.room.shell_mesh)
+
+
+def test_cli_reconstruct_json_and_errors(tiny3, recon, tmp_path):
+    out = tmp_path / "scene"
+    shutil.copytree(recon[0], out)
+    r = subprocess.run([sys.executable, "-m", "quake_addon", "reconstruct", str(tiny3[1]), "--out", str(out), "--json"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr
+    payload = json.loads(r.stdout)
+    assert payload["scene"].endswith("scene.json") and payload["stages"]["lights"]["reused"]
+    bad = subprocess.run([sys.executable, "-m", "quake_addon", "reconstruct", str(tmp_path / "nowhere"),
+                          "--out", str(tmp_path / "x")], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert bad.returncode == 1 and "nowhere" in bad.stderr and "Traceback" not in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.bpy
+def test_quake_build_runs_on_the_reconstructed_scene(recon, tmp_path):
+    import blender_fixtures as bf
+    exp = tmp_path / "experience"
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "build.py"), str(recon[0]), "--quake",
+                        str(bf.JMA_RECORD), "--intensity", "5-", "--duration", "3", "--render", "none",
+                        "--out", str(exp), "--json"], capture_output=True, text=True, cwd=ROOT, timeout=600,
+                       env=dict(__import__("os").environ, BLENDER_USER_RESOURCES=str(tmp_path / "bu")))
+    assert r.returncode == 0, r.stderr[-4000:]
+    summary = json.loads((exp / "summary.json").read_text())
+    assert summary["objects"] == [] and summary["rest_ok"]
+    assert (exp / "experience.glb").stat().st_size > 1000
