@@ -68,6 +68,7 @@ def recon(tiny3, tmp_path_factory):
 def _comparable(scene_json: Path) -> dict:
     d = json.loads(scene_json.read_text())
     d["provenance"].pop("created_at")
+    d["room"]["shell_mesh"] = d["room"]["shell_mesh"].split("_")[0]      # named by a hash of its content
     for st in d["provenance"]["stages"]:
         st["inputs"] = [i.split(":")[0] for i in st["inputs"]]          # scan names, not paths
         st["metrics"].pop("seconds", None)

@@ -125,6 +125,7 @@ def _stage(name: str, params, metrics: dict, inputs: list[str]) -> Stage:
 def _write_scene(out: Path, scans: Sequence[ScanInput], align: AlignmentResult, frame: RoomFrame,
                  lights: LightDetection | None, params: ReconParams, scan_inputs: list[str]) -> Path:
     v, f, uv, part = extruded_shell_mesh(frame.polygon, 0.0, frame.height)
+    v = np.round(v, 6)                     # micrometres: the name below hashes them
     grey = np.full((len(v), 3), 0.8)
     digest = hashlib.sha256(np.ascontiguousarray(v).tobytes() + np.ascontiguousarray(f).tobytes()).hexdigest()[:12]
     shell_rel = f"meshes/room_shell_{digest}.ply"

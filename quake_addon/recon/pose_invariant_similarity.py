@@ -36,6 +36,7 @@ pair, so the all-pairs matrix costs N · k_rot binnings plus N² · k_rot sorted
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 
@@ -120,10 +121,12 @@ def downsample(points, normals, colours, sample_m: float):
     return p, n, c
 
 
-def centre_of(points: np.ndarray, percentile: float = 0.5) -> np.ndarray:
-    """Eq. 3.11's centre(P): the centre of the axis-aligned bounding box (robust to ``percentile``)."""
+def centre_of(points: np.ndarray, percentile: float = 0.5, sample: int = 8000) -> np.ndarray:
+    """Eq. 3.11's centre(P): the centre of the axis-aligned bounding box (robust to ``percentile``;
+    the percentiles from an evenly strided subset of at most about ``sample`` points)."""
     if percentile > 0:
-        lo, hi = np.percentile(points, [percentile, 100.0 - percentile], axis=0)
+        sub = points[::max(1, len(points) // sample)]
+        lo, hi = np.percentile(sub, [percentile, 100.0 - percentile], axis=0)
     else:
         lo, hi = points.min(axis=0), points.max(axis=0)
     return (lo + hi) / 2.0
@@ -143,19 +146,24 @@ def similarity_matrix(clouds, params: SimilarityParams = SimilarityParams(), pro
     s = params.voxel_m
     angles = 2.0 * np.pi * np.arange(1, params.k_rot + 1) / params.k_rot     # k = 1..k_rot (Eq. 3.10)
     R = rot_z_batch(angles)
-    base, rotated = [], []
-    for idx, (p, nn, c) in enumerate(clouds):
-        p, nn, c = downsample(p, nn, c, params.sample_m)
+    def binned(cloud):
+        p, nn, c = downsample(*cloud, params.sample_m)
         ci = centre_of(p, params.bbox_percentile)
-        base.append((voxel_features(p - ci, nn, c, s), ci))
         copies = []
         for k in range(params.k_rot):
             pk, nk = p @ R[k].T, nn @ R[k].T
             ck = centre_of(pk, params.bbox_percentile)
             copies.append((voxel_features(pk - ck, nk, c, s), ck))
-        rotated.append(copies)
-        if progress:
-            progress(f"similarity: binned {idx + 1}/{n} clouds x {params.k_rot} rotations")
+        return (voxel_features(p - ci, nn, c, s), ci), copies
+
+    # the clouds are independent: two threads (numpy sorts and bincounts release the GIL)
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(max_workers=max(1, min(2, os.cpu_count() or 1))) as pool:
+        done = list(pool.map(binned, clouds))
+    base = [d[0] for d in done]
+    rotated = [d[1] for d in done]
+    if progress:
+        progress(f"similarity: binned {n} clouds x {params.k_rot} rotations")
     D = np.full((n, n), np.inf)
     T = np.tile(np.eye(4), (n, n, 1, 1))
     M = np.zeros((n, n), dtype=np.int64)

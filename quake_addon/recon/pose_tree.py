@@ -7,10 +7,11 @@ transform (accurate to about a voxel) is refined by point-to-plane ICP (open3d; 
 PCL's), and the poses are composed along the tree from the root.
 
 Better than the thesis: the tree uses each scan's overlap with one neighbour only, so an error on
-one edge carries into every scan beyond it.  After the tree, every pair of scans that overlaps
-gets an ICP edge too, and open3d's pose graph optimisation (Levenberg-Marquardt, line processes
-pruning edges that disagree) finds the poses that satisfy all edges best.  The tree edges are the
-graph's odometry (certain), the others loop closures (uncertain).
+one edge carries into every scan beyond it.  After the tree, each scan's ``loop_neighbours`` most
+similar partners (by d_inv; the tree's own edges aside) get an ICP edge too where they overlap,
+and open3d's pose graph optimisation (Levenberg-Marquardt, line processes pruning edges that
+disagree) finds the poses that satisfy all edges best.  The tree edges are the graph's odometry
+(certain), the others loop closures (uncertain).
 
 Suspicious edges: an edge is flagged when its ICP *fitness* (share of source points with a
 partner within the correspondence distance) is below ``min_fitness``, its inlier RMSE above
@@ -19,10 +20,16 @@ from its own ICP result (the other edges disagree with it).  A flagged scan is t
 should check (or re-pose by hand) instead of rescanning.
 
 Parameters (:class:`PoseTreeParams`): ``icp_scales`` ((voxel, max correspondence distance) in
-metres, coarse to fine), ``icp_iterations`` per scale, ``tukey_k`` (robust kernel width as a
-fraction of the correspondence distance), ``graph`` (refine with the pose graph), ``loop_voxel_m``
-and ``loop_max_distance_m`` (ICP of the loop-closure edges), ``loop_min_fitness`` (a pair overlaps
-enough to be an edge), ``edge_prune_threshold`` and ``preference_loop_closure`` (open3d's
+metres, coarse to fine), ``hypothesis_scales`` (how many of the coarse scales every d_inv
+hypothesis of a tree edge gets; the winner goes on through the finer ones),
+``hypothesis_distance_m`` and ``hypothesis_margin`` (the winner is the hypothesis with the most
+points within that distance afterwards; a later one must beat an earlier one by the margin: a
+nearly symmetric room aligned half a turn wrong fits almost as well at the coarse scales),
+``icp_iterations`` per scale, ``tukey_k`` (robust kernel width as a fraction of the
+correspondence distance), ``graph`` (refine with the pose graph), ``loop_neighbours``,
+``loop_voxel_m``, ``loop_max_distance_m`` and ``loop_iterations`` (ICP of the loop-closure edges:
+they start from the tree's poses, already within a centimetre or so), ``loop_min_fitness`` (a pair
+overlaps enough to be an edge), ``edge_prune_threshold`` and ``preference_loop_closure`` (open3d's
 global optimisation), and the flag thresholds above.
 """
 from __future__ import annotations
@@ -34,19 +41,24 @@ import numpy as np
 
 from ..geometry import invert_transform, rotation_angle
 
-__all__ = ["PoseTreeParams", "EdgeResult", "prim_tree", "tree_order", "compose_tree_poses", "icp",
+__all__ = ["PoseTreeParams", "EdgeResult", "prim_tree", "tree_order", "compose_tree_poses", "icp", "overlap_fitness",
            "prepare_icp_cloud", "refine_with_pose_graph", "edge_flags"]
 
 
 @dataclasses.dataclass(frozen=True)
 class PoseTreeParams:
     icp_scales: tuple = ((0.25, 1.0), (0.10, 0.40), (0.05, 0.15), (0.03, 0.06))
+    hypothesis_scales: int = 2
+    hypothesis_distance_m: float = 0.05
+    hypothesis_margin: float = 0.01
     icp_iterations: int = 40
     tukey_k: float = 0.5
     graph: bool = True
     loop_voxel_m: float = 0.05
     loop_max_distance_m: float = 0.08
     loop_min_fitness: float = 0.3
+    loop_neighbours: int = 4
+    loop_iterations: int = 20
     edge_prune_threshold: float = 0.25
     preference_loop_closure: float = 1.0
     min_fitness: float = 0.3
@@ -145,10 +157,11 @@ def prepare_icp_cloud(points, normals, voxel_m: float):
     return ds
 
 
-def icp(source_levels, target_levels, init: np.ndarray, scales, iterations: int, tukey_k: float):
+def icp(source_levels, target_levels, init: np.ndarray, scales, iterations: int, tukey_k: float, *,
+        information: bool = True):
     """Coarse-to-fine point-to-plane ICP of ``source`` onto ``target`` (lists of clouds per scale).
 
-    Returns (transform, fitness, inlier RMSE, 6 x 6 information matrix) at the finest scale.
+    Returns (transform, fitness, inlier RMSE, 6 x 6 information matrix or None) at the finest scale.
     """
     import open3d as o3d
     reg = o3d.pipelines.registration
@@ -160,9 +173,17 @@ def icp(source_levels, target_levels, init: np.ndarray, scales, iterations: int,
                                       reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7,
                                                                  max_iteration=iterations))
         T = np.asarray(result.transformation).copy()
+    if not information:
+        return T, float(result.fitness), float(result.inlier_rmse), None
     dist = scales[-1][1]
     info = np.asarray(reg.get_information_matrix_from_point_clouds(source_levels[-1], target_levels[-1], dist, T))
     return T, float(result.fitness), float(result.inlier_rmse), info
+
+
+def overlap_fitness(source, target, T: np.ndarray, distance: float) -> float:
+    """Share of the source points with a target point within ``distance`` after ``T``."""
+    import open3d as o3d
+    return float(o3d.pipelines.registration.evaluate_registration(source, target, distance, T).fitness)
 
 
 # ------------------------------------------------------------------------------- pose graph

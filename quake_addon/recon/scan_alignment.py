@@ -23,8 +23,8 @@ from ..geometry import apply_transform, invert_transform, rotation_angle, transf
 from .ceiling_alignment import CeilingParams, detect_ceiling
 from .inputs import ReconError, ScanInput
 from .pose_invariant_similarity import SimilarityParams, similarity_matrix
-from .pose_tree import (EdgeResult, PoseTreeParams, compose_tree_poses, edge_flags, icp, prepare_icp_cloud,
-                        prim_tree, refine_with_pose_graph)
+from .pose_tree import (EdgeResult, PoseTreeParams, compose_tree_poses, edge_flags, icp, overlap_fitness,
+                        prepare_icp_cloud, prim_tree, refine_with_pose_graph)
 
 __all__ = ["AlignmentParams", "AlignmentResult", "align_scans"]
 
@@ -146,12 +146,19 @@ def align_scans(scans: Sequence[ScanInput], params: AlignmentParams = AlignmentP
     rel, edges = {}, []
     for k, (p, c) in enumerate(tree):
         # every d_inv hypothesis of the pair (the arg-min first); the best ICP fitness wins
+        # (the coarse scales for each, judged by the share of points that then lie within
+        # hypothesis_distance_m on the next finer level; the fine scales for the winner only)
+        nc = tp.hypothesis_scales
         best = None
         for h, init in enumerate(hypotheses.get((p, c), [T_coarse[p, c]])):
-            T, fit, rmse, info = icp(levels[c], levels[p], init, tp.icp_scales, tp.icp_iterations, tp.tukey_k)
-            if best is None or fit > best[1] + 1e-9:
-                best = (T, fit, rmse, info, init, h)
-        T, fit, rmse, info, init, h = best
+            T, _, _, _ = icp(levels[c][:nc], levels[p][:nc], init, tp.icp_scales[:nc], tp.icp_iterations,
+                             tp.tukey_k, information=False)
+            fit = overlap_fitness(levels[c][nc], levels[p][nc], T, tp.hypothesis_distance_m)
+            if best is None or fit > best[1] + tp.hypothesis_margin:
+                best = (T, fit, init, h)
+        T0, _, init, h = best
+        T, fit, rmse, info = icp(levels[c][nc:], levels[p][nc:], T0, tp.icp_scales[nc:], tp.icp_iterations,
+                                 tp.tukey_k)
         rel[(p, c)] = T
         edges.append(EdgeResult(c, p, T, fit, rmse, info, True, init))
         _say(progress, f"align: ICP {names[c]} -> {names[p]}: fitness {fit:.2f}, rmse {100 * rmse:.1f} cm"
@@ -168,17 +175,19 @@ def align_scans(scans: Sequence[ScanInput], params: AlignmentParams = AlignmentP
         loop_levels = [levels[i][-1] if abs(tp.icp_scales[-1][0] - tp.loop_voxel_m) < 1e-9 else
                        prepare_icp_cloud(aligned[i][0], aligned[i][1], tp.loop_voxel_m) for i in range(n)]
         scale = ((tp.loop_voxel_m, tp.loop_max_distance_m),)
-        loops = 0
+        # each scan's ``loop_neighbours`` most similar partners (by d_inv) outside the tree
+        pairs = set()
         for i in range(n):
-            for j in range(i + 1, n):
-                if frozenset((i, j)) in in_tree:
-                    continue
-                init = invert_transform(W_tree[i]) @ W_tree[j]          # j into i
-                T, fit, rmse, info = icp([loop_levels[j]], [loop_levels[i]], init, scale, tp.icp_iterations,
-                                         tp.tukey_k)
-                if fit >= tp.loop_min_fitness:
-                    edges.append(EdgeResult(j, i, T, fit, rmse, info, False, None))
-                    loops += 1
+            order = [j for j in np.argsort(D[i], kind="stable") if j != i and np.isfinite(D[i, j])]
+            for j in [j for j in order if frozenset((i, j)) not in in_tree][:tp.loop_neighbours]:
+                pairs.add((min(i, j), max(i, j)))
+        loops = 0
+        for i, j in sorted(pairs):
+            init = invert_transform(W_tree[i]) @ W_tree[j]          # j into i
+            T, fit, rmse, info = icp([loop_levels[j]], [loop_levels[i]], init, scale, tp.loop_iterations, tp.tukey_k)
+            if fit >= tp.loop_min_fitness:
+                edges.append(EdgeResult(j, i, T, fit, rmse, info, False, None))
+                loops += 1
         W, kept = refine_with_pose_graph(W_tree, edges, tp, root)
         secs["pose_graph"] = round(time.perf_counter() - t0, 3)
         _say(progress, f"align: pose graph with {len(tree)} tree + {loops} overlap edges "

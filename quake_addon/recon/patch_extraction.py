@@ -1,0 +1,480 @@
+"""Patch extraction from each scan on its own (thesis 3.3.5, Eq. 3.16, Figs. 3.35-3.36).
+
+Objects are cut out of every scan separately, before anything is merged: a merged cloud carries
+the ghosting of imperfect alignment (a chair leg twice, a box face doubled), a single scan has
+distortion but no ghosts.  Per scan, in the room frame (``room_from_base`` = the frame's
+``room_from_aligned`` @ the scan's alignment pose), three steps:
+
+1. **Deform the room mesh** (:func:`deform_room_mesh`).  The room frame extruded from the floor
+   (z = 0) to the ceiling (:func:`~quake_addon.scene_model.shell.extruded_shell_mesh`), welded and
+   refined by longest-edge bisection until no edge is longer than ``edge_m`` (so it can bend
+   locally), is moved towards the scan's points by gradient descent on Eq. 3.16,
+   J(V) = Σ_p min_q ||p − q||².  The derivative is the thesis' approximation: every point is
+   projected onto its nearest triangle (open3d ``RaycastingScene.compute_closest_points``, an AABB
+   tree like the thesis' CGAL one, giving the triangle and the barycentric coordinates of the
+   foot point) and its residual p − q is distributed to the triangle's three vertices with those
+   barycentric weights.  Each step moves a vertex by ``step`` times the weighted *mean* of its
+   residuals (the gradient divided by the vertex's total weight plus ``prior_weight``: a diagonal
+   preconditioner, so one step size fits a vertex under a thousand points and one under three),
+   then smooths the displacement field with one Jacobi step of the umbrella Laplacian (weight
+   ``smooth``) so that neighbouring vertices move alike and the mesh cannot fold; the rest shape
+   is not smoothed, so the room's corners stay sharp.  Only points closer to the mesh than
+   ``capture_m`` whose normal agrees with the triangle's inward normal (cosine ≥ ``normal_cos``)
+   pull: furniture standing at a wall or on the floor (a desk side at right angles to the wall, a
+   box top 30 cm above the floor) does not drag the room inwards.  What is minimised is therefore
+   the truncated J: Σ_p min(d_p, capture_m)² with d_p = capture_m for points whose normal does not
+   agree; a step that does not lower it is retried at half the step size (backtracking), so the
+   J returned per iteration never increases.  The fit runs on the scan averaged on a
+   ``fit_sample_m`` grid (bounded time; the walls are planes at that scale).
+2. **Reject boundary and exterior points**: points closer to the deformed walls or ceiling than
+   ``boundary_m`` (the thesis' conservative 15 cm: better to lose some inside points than to keep
+   boundary ones), closer to the deformed floor than ``floor_boundary_m``, outside the frame
+   polygon, below the floor or above the ceiling.
+3. **Euclidean clustering** (:func:`euclidean_clusters`, PCL's definition: connected components
+   of the graph joining points closer than ``tolerance_m`` = 2 cm) of what is left; clusters of
+   fewer than ``min_points`` = 100 points are outliers.  The clusters are the patches.
+
+Beyond the thesis:
+
+- ``floor_boundary_m`` (3 cm; the thesis uses 15 cm for the whole boundary).  The floor is a
+  plane that the scanner measures to about a centimetre; with 15 cm, every object would lose its
+  lowest 15 cm, which is exactly what carries its support polygon (feet, casters, the star base of
+  an office chair, the bottom of a box), and objects lower than 15 cm would vanish.
+  ``floor_boundary_m = None`` uses ``boundary_m`` for the floor too (the thesis).
+- **Objects resting on a horizontal surface are cut from it** (``separate_resting``).  Euclidean
+  clustering joins everything that touches, so a vase on a desk is one patch with the desk and
+  physical reasoning could never tell them apart.  Horizontal surfaces (:func:`horizontal_surfaces`:
+  connected components of points whose normal is within ``surface_normal_cos`` of vertical, flat
+  to ``surface_max_dz_m`` and at least ``surface_min_area_m2`` big) are found among the inside
+  points; a point higher than ``rest_gap_m`` above a surface and at least ``rest_margin_m`` inside
+  its outline (its 2-D convex hull) is *resting on* it, and the clustering graph loses its edges
+  to points at or below that height.  What stands on a desk top, a shelf board or a box is thereby
+  its own patch, while parts of the same piece that rise at a surface's edge (a shelf's side
+  panels, a chair's backrest) stay joined.  The surfaces are kept with their patch
+  (``Patch.surfaces``): stability reasoning (3.3.6) uses them as the support surfaces of the
+  objects.
+
+Parameters (:class:`PatchParams`): ``edge_m`` = 0.25, ``iterations`` = 30, ``step`` = 0.5,
+``prior_weight`` = 1.0, ``smooth`` = 0.25, ``capture_m`` = 0.10, ``normal_cos`` = 0.7,
+``fit_sample_m`` = 0.05, ``boundary_m`` = 0.15, ``floor_boundary_m`` = 0.03, ``tolerance_m`` =
+0.02, ``min_points`` = 100, ``separate_resting`` = True, ``surface_normal_cos`` = 0.94,
+``surface_max_dz_m`` = 0.02, ``surface_min_area_m2`` = 0.01, ``rest_gap_m`` = 0.01,
+``rest_margin_m`` = 0.02.
+"""
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import time
+from typing import Callable
+
+import numpy as np
+
+from ..geometry import apply_transform, convex_hull_2d, points_in_polygon, signed_distance_to_polygon, \
+    transform_normals
+from ..scene_model.shell import extruded_shell_mesh
+from .pose_invariant_similarity import downsample
+
+__all__ = ["PatchParams", "Surface", "Patch", "subdivide_mesh", "room_mesh", "deform_room_mesh",
+           "interior_mask", "euclidean_clusters", "horizontal_surfaces", "extract_patches", "scan_patches"]
+
+
+@dataclasses.dataclass(frozen=True)
+class PatchParams:
+    """Parameters of 3.3.5 (module docstring)."""
+
+    edge_m: float = 0.25
+    iterations: int = 30
+    step: float = 0.5
+    prior_weight: float = 1.0
+    smooth: float = 0.25
+    capture_m: float = 0.10
+    normal_cos: float = 0.7
+    fit_sample_m: float = 0.05
+    boundary_m: float = 0.15
+    floor_boundary_m: float | None = 0.03
+    tolerance_m: float = 0.02
+    min_points: int = 100
+    separate_resting: bool = True
+    surface_normal_cos: float = 0.94
+    surface_max_dz_m: float = 0.02
+    surface_min_area_m2: float = 0.01
+    rest_gap_m: float = 0.01
+    rest_margin_m: float = 0.02
+
+    @classmethod
+    def thesis(cls) -> "PatchParams":
+        """The thesis' method: 15 cm from the whole boundary, no cut between resting objects."""
+        return cls(floor_boundary_m=None, separate_resting=False)
+
+
+@dataclasses.dataclass
+class Surface:
+    """A horizontal, upward-facing surface of a patch: ``height`` (median z), ``polygon`` (its
+    convex hull in XY, CCW), ``area_m2`` (of the 2 cm cells its points occupy), ``n_points``."""
+
+    height: float
+    polygon: np.ndarray
+    area_m2: float
+    n_points: int
+
+
+@dataclasses.dataclass
+class Patch:
+    """A piece of one object's surface seen from one scan (room frame)."""
+
+    scan: str
+    index: int
+    points: np.ndarray                 # (n, 3) float64
+    normals: np.ndarray                # (n, 3) float32, towards the scanner
+    colours: np.ndarray | None         # (n, 3) uint8
+    surfaces: list[Surface] = dataclasses.field(default_factory=list)
+
+    @property
+    def key(self) -> tuple[str, int]:
+        return (self.scan, self.index)
+
+
+# ------------------------------------------------------------------------------------ the mesh
+def _edge_key(a: int, b: int) -> tuple[int, int]:
+    return (a, b) if a < b else (b, a)
+
+
+def subdivide_mesh(vertices, faces, edge_m: float, face_part=None):
+    """Longest-edge bisection until no edge is longer than ``edge_m``.
+
+    The longest edge of the whole mesh is split at its midpoint, and with it both triangles that
+    share it (the mesh stays conforming: no T-junctions; the triangles' shapes stay bounded).
+    Duplicate vertices are welded first (the shell's parts have their own).  Returns
+    ``(vertices (V, 3), faces (F, 3), face_part (F,))``; face orientation is kept.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    part = np.zeros(len(f), np.int64) if face_part is None else np.asarray(face_part, np.int64)
+    _, first, inv = np.unique(np.round(v, 9), axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)                                     # keep the input's vertex order
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    V = [tuple(p) for p in v[np.sort(first)]]
+    F = [list(t) for t in rank[inv.reshape(-1)][f]]
+    P = list(part)
+    edges: dict[tuple[int, int], set[int]] = {}
+    for fi, t in enumerate(F):
+        for k in range(3):
+            edges.setdefault(_edge_key(t[k], t[(k + 1) % 3]), set()).add(fi)
+
+    def length(e):
+        a, b = V[e[0]], V[e[1]]
+        return ((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2) ** 0.5
+
+    heap = [(-length(e), e) for e in edges if length(e) > edge_m]
+    heapq.heapify(heap)
+    while heap:
+        _, e = heapq.heappop(heap)
+        fs = edges.pop(e, None)
+        if fs is None:
+            continue
+        a, b = e
+        m = len(V)
+        V.append(tuple((np.asarray(V[a]) + np.asarray(V[b])) / 2))
+        edges[(a, m)] = set()
+        edges[(b, m)] = set()
+        for fi in sorted(fs):
+            t = F[fi]
+            k = next(k for k in range(3) if _edge_key(t[k], t[(k + 1) % 3]) == e)
+            p, q, c = t[k], t[(k + 1) % 3], t[(k + 2) % 3]
+            nf = len(F)
+            F[fi] = [p, m, c]
+            F.append([m, q, c])
+            P.append(P[fi])
+            qc = edges[_edge_key(q, c)]
+            qc.discard(fi)
+            qc.add(nf)
+            edges[_edge_key(p, m)].add(fi)
+            edges[_edge_key(m, q)].add(nf)
+            edges[_edge_key(m, c)] = {fi, nf}
+            if length((m, c)) > edge_m:
+                heapq.heappush(heap, (-length((m, c)), _edge_key(m, c)))
+        for h in ((a, m), (b, m)):
+            if length(h) > edge_m:
+                heapq.heappush(heap, (-length(h), h))
+    return np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64), np.asarray(P, dtype=np.int64)
+
+
+def room_mesh(polygon, height: float, edge_m: float = 0.25):
+    """The room frame as a refined triangle mesh seen from inside: ``(vertices, faces, part)`` with
+    part 0 = walls, 1 = floor, 2 = ceiling."""
+    poly = np.asarray(polygon, dtype=np.float64)
+    v, f, _, fp = extruded_shell_mesh(poly, 0.0, float(height))
+    n = len(poly)
+    part = np.where(fp == n, 1, np.where(fp == n + 1, 2, 0))
+    return subdivide_mesh(v, f, edge_m, part)
+
+
+def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-15)
+
+
+def _closest(v: np.ndarray, f: np.ndarray, pts32: np.ndarray):
+    """Nearest point on the mesh for every query point: (foot points, triangle ids, uv)."""
+    import open3d as o3d
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
+    r = scene.compute_closest_points(o3d.core.Tensor(pts32))
+    return (r["points"].numpy().astype(np.float64), r["primitive_ids"].numpy().astype(np.int64),
+            r["primitive_uvs"].numpy().astype(np.float64))
+
+
+def _umbrella(f: np.ndarray, nv: int):
+    """Sparse row-normalised adjacency (mean of the neighbours) of the mesh's vertices."""
+    from scipy.sparse import coo_matrix
+    e = np.vstack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    i = np.concatenate([e[:, 0], e[:, 1]])
+    j = np.concatenate([e[:, 1], e[:, 0]])
+    A = coo_matrix((np.ones(len(i)), (i, j)), shape=(nv, nv)).tocsr()
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    A = A.multiply(1.0 / np.maximum(deg, 1)[:, None]).tocsr()
+    return A
+
+
+def deform_room_mesh(vertices, faces, points, params: PatchParams = PatchParams(), *, normals=None):
+    """Eq. 3.16 by preconditioned gradient descent (module docstring, step 1).
+
+    ``vertices`` (V, 3) and ``faces`` (F, 3) of the room mesh (faces facing into the room),
+    ``points`` (N, 3) of one scan in the room frame, ``normals`` (N, 3) facing the scanner or None
+    (then every point within ``capture_m`` pulls).  The fit uses the points averaged on a
+    ``params.fit_sample_m`` grid.  Returns ``(deformed vertices (V, 3), J per iteration)``:
+    ``J[0]`` for the input mesh, then one value per accepted step (non-increasing, truncated Eq.
+    3.16 over the averaged points).
+    """
+    V0 = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.zeros_like(pts) if normals is None else np.asarray(normals, dtype=np.float64)
+    if params.fit_sample_m:
+        pts, nrm, _ = downsample(pts, nrm, None, params.fit_sample_m)
+    use_normals = normals is not None
+    P32 = pts.astype(np.float32)
+    cap2 = float(params.capture_m) ** 2
+    A = _umbrella(f, len(V0))
+
+    def evaluate(V):
+        q, prim, uv = _closest(V, f, P32)
+        r = pts - q
+        d2 = np.einsum("ij,ij->i", r, r)
+        ok = d2 < cap2
+        if use_normals:
+            ok &= np.einsum("ij,ij->i", nrm, _face_normals(V, f)[prim]) >= params.normal_cos
+        J = float(np.sum(np.where(ok, d2, cap2)))
+        return J, ok, r, prim, uv
+
+    D = np.zeros_like(V0)
+    J, ok, r, prim, uv = evaluate(V0)
+    history = [J]
+    alpha = float(params.step)
+    for _ in range(int(params.iterations)):
+        w = np.column_stack([1.0 - uv[ok, 0] - uv[ok, 1], uv[ok, 0], uv[ok, 1]])
+        tri = f[prim[ok]]
+        rr = r[ok]
+        num = np.zeros_like(V0)
+        den = np.zeros(len(V0))
+        for k in range(3):
+            den += np.bincount(tri[:, k], weights=w[:, k], minlength=len(V0))
+            for c in range(3):
+                num[:, c] += np.bincount(tri[:, k], weights=w[:, k] * rr[:, c], minlength=len(V0))
+        g = num / (den + float(params.prior_weight))[:, None]
+        accepted = False
+        while alpha > params.step / 64:
+            Dn = D + alpha * g
+            Dn = Dn + float(params.smooth) * (A @ Dn - Dn)
+            Jn, okn, rn, primn, uvn = evaluate(V0 + Dn)
+            if Jn <= J:
+                D, J, ok, r, prim, uv = Dn, Jn, okn, rn, primn, uvn
+                history.append(J)
+                accepted = True
+                break
+            alpha *= 0.5
+        if not accepted:
+            break
+    return V0 + D, np.asarray(history)
+
+
+# ------------------------------------------------------------------------ boundary and exterior
+def interior_mask(points, vertices, faces, part, polygon, height: float,
+                  params: PatchParams = PatchParams()) -> tuple[np.ndarray, dict]:
+    """Which points are inside the room, away from its (deformed) boundary (step 2).
+
+    ``part`` per face: 0 walls, 1 floor, 2 ceiling (:func:`room_mesh`).  Returns the mask and the
+    counts of the reasons points were rejected (``exterior``, ``boundary``).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    part = np.asarray(part)
+    P32 = pts.astype(np.float32)
+    exterior = ~points_in_polygon(pts[:, :2], polygon) | (pts[:, 2] < 0.0) | (pts[:, 2] > float(height))
+    floor_b = params.boundary_m if params.floor_boundary_m is None else params.floor_boundary_m
+    boundary = np.zeros(len(pts), dtype=bool)
+    for sel, limit in ((part != 1, params.boundary_m), (part == 1, floor_b)):
+        if not np.any(sel):
+            continue
+        q, _, _ = _closest(v, f[sel], P32)
+        boundary |= np.linalg.norm(pts - q, axis=1) < float(limit)
+    keep = ~exterior & ~boundary
+    return keep, {"exterior": int(np.count_nonzero(exterior)),
+                  "boundary": int(np.count_nonzero(boundary & ~exterior))}
+
+
+# ----------------------------------------------------------------------------------- clustering
+def euclidean_clusters(points, tolerance: float = 0.02, min_points: int = 100, max_points: int | None = None,
+                       *, keep_pairs: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+    """PCL's Euclidean cluster extraction: labels (N,) of the connected components of the graph that
+    joins every two points closer than ``tolerance`` (≤, as PCL's radius search), -1 for points in
+    components of fewer than ``min_points`` (or more than ``max_points``) points.
+
+    Labels are deterministic: 0 is the largest cluster, ties broken by the smallest point index.
+    Implementation: ``scipy.spatial.cKDTree.query_pairs`` and ``scipy.sparse.csgraph.
+    connected_components``; ``keep_pairs`` (pairs (M, 2) -> bool (M,)) may drop edges before the
+    components are taken (used to cut resting objects from their support).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    n = len(pts)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    pairs = cKDTree(pts).query_pairs(float(tolerance), output_type="ndarray")
+    if keep_pairs is not None and len(pairs):
+        pairs = pairs[keep_pairs(pairs)]
+    g = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, comp = connected_components(g, directed=True, connection="weak")
+    sizes = np.bincount(comp)
+    first = np.full(len(sizes), n, dtype=np.int64)
+    np.minimum.at(first, comp, np.arange(n))
+    ok = sizes >= int(min_points)
+    if max_points is not None:
+        ok &= sizes <= int(max_points)
+    kept = np.flatnonzero(ok)
+    kept = kept[np.lexsort((first[kept], -sizes[kept]))]
+    relabel = np.full(len(sizes), -1, dtype=np.int64)
+    relabel[kept] = np.arange(len(kept))
+    return relabel[comp]
+
+
+def horizontal_surfaces(points, normals, params: PatchParams = PatchParams()) -> tuple[list[Surface], list[np.ndarray]]:
+    """Upward-facing horizontal surfaces among ``points`` (desk tops, shelf boards, box lids).
+
+    Points whose normal is within ``surface_normal_cos`` of +z are clustered (``tolerance_m``);
+    a cluster whose z spread (5th to 95th percentile) is at most ``surface_max_dz_m`` and whose
+    occupied 2 cm cells cover at least ``surface_min_area_m2`` is a surface.  Returns the surfaces
+    and, for each, the indices of its points.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    up = np.flatnonzero(np.asarray(normals, dtype=np.float64)[:, 2] >= params.surface_normal_cos)
+    if len(up) < 10:
+        return [], []
+    cell = 0.02
+    lab = euclidean_clusters(pts[up], params.tolerance_m, 10)
+    out, members = [], []
+    for k in range(int(lab.max()) + 1 if len(lab) else 0):
+        idx = up[lab == k]
+        z = pts[idx, 2]
+        lo, mid, hi = np.percentile(z, [5, 50, 95])
+        if hi - lo > params.surface_max_dz_m:
+            continue
+        cells = np.unique(np.floor(pts[idx, :2] / cell).astype(np.int64), axis=0)
+        area = len(cells) * cell * cell
+        if area < params.surface_min_area_m2:
+            continue
+        hull = convex_hull_2d(np.unique(np.round(pts[idx, :2] / 0.005), axis=0) * 0.005)
+        if len(hull) < 3:
+            continue
+        out.append(Surface(height=float(mid), polygon=hull, area_m2=float(area), n_points=int(len(idx))))
+        members.append(idx)
+    return out, members
+
+
+def _resting_cut(points: np.ndarray, surfaces: list[Surface], params: PatchParams):
+    """``keep_pairs`` for :func:`euclidean_clusters`: drop the edges between a point resting on a
+    surface (higher than ``rest_gap_m`` above it, ``rest_margin_m`` inside its outline) and a point
+    at or below that height."""
+    z = points[:, 2]
+    masks = []
+    for s in surfaces:
+        cut_z = s.height + params.rest_gap_m
+        cand = np.flatnonzero(z > cut_z)
+        lo, hi = s.polygon.min(axis=0), s.polygon.max(axis=0)
+        xy = points[cand, :2]
+        box = np.all((xy > lo) & (xy < hi), axis=1)
+        cand = cand[box]
+        above = np.zeros(len(points), dtype=bool)
+        if len(cand):
+            above[cand[signed_distance_to_polygon(points[cand, :2], s.polygon) < -params.rest_margin_m]] = True
+        if np.any(above):
+            masks.append((above, z <= cut_z))
+
+    def keep(pairs):
+        ok = np.ones(len(pairs), dtype=bool)
+        i, j = pairs[:, 0], pairs[:, 1]
+        for above, low in masks:
+            ok &= ~((above[i] & low[j]) | (above[j] & low[i]))
+        return ok
+    return keep if masks else None
+
+
+# ------------------------------------------------------------------------------------- patches
+def extract_patches(points, normals, colours, frame_polygon, height: float, params: PatchParams = PatchParams(),
+                    *, scan: str = "", info: dict | None = None) -> list[Patch]:
+    """The patches of one scan (thesis 3.3.5): ``points`` (N, 3), ``normals`` (N, 3, facing the
+    scanner), ``colours`` (N, 3) uint8 or None, all in the room frame; ``frame_polygon`` (K, 2) and
+    ``height`` of the room frame.  ``info``, when a dict, receives the counts, J per iteration and
+    the seconds of each step.  Patches are numbered by size (0 the largest)."""
+    t0 = time.perf_counter()
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float32)
+    poly = np.asarray(frame_polygon, dtype=np.float64)
+    v, f, part = room_mesh(poly, height, params.edge_m)
+    vd, J = deform_room_mesh(v, f, pts, params, normals=nrm)
+    t1 = time.perf_counter()
+    keep, reasons = interior_mask(pts, vd, f, part, poly, height, params)
+    idx = np.flatnonzero(keep)
+    ip, inrm = pts[idx], nrm[idx]
+    t2 = time.perf_counter()
+    surfaces, members = horizontal_surfaces(ip, inrm, params) if params.separate_resting else ([], [])
+    cut = _resting_cut(ip, surfaces, params) if surfaces else None
+    lab = euclidean_clusters(ip, params.tolerance_m, params.min_points, keep_pairs=cut)
+    patches = []
+    for k in range(int(lab.max()) + 1 if len(lab) else 0):
+        sel = np.flatnonzero(lab == k)
+        g = idx[sel]
+        patches.append(Patch(scan=scan, index=k, points=pts[g], normals=nrm[g],
+                             colours=None if colours is None else np.asarray(colours)[g]))
+    for s, m in zip(surfaces, members):                 # each surface to the patch holding most of it
+        lm = lab[m]
+        lm = lm[lm >= 0]
+        if len(lm):
+            patches[int(np.bincount(lm).argmax())].surfaces.append(s)
+    t3 = time.perf_counter()
+    if info is not None:
+        info.update({"points": int(len(pts)), "interior": int(len(idx)), **reasons,
+                     "clustered": int(np.count_nonzero(lab >= 0)), "patches": len(patches),
+                     "surfaces": len(surfaces), "mesh_vertices": int(len(v)), "mesh_faces": int(len(f)),
+                     "J": J.tolist(), "max_shift_m": float(np.max(np.linalg.norm(vd - v, axis=1))),
+                     "seconds_deform": round(t1 - t0, 3), "seconds_reject": round(t2 - t1, 3),
+                     "seconds_cluster": round(t3 - t2, 3)})
+    return patches
+
+
+def scan_patches(scan, room_from_base, frame_polygon, height: float, params: PatchParams = PatchParams(),
+                 *, info: dict | None = None) -> list[Patch]:
+    """:func:`extract_patches` of a :class:`~.inputs.ScanInput` whose pose in the room frame is
+    ``room_from_base`` (4 x 4; = ``frame.room_from_aligned @ align.poses[k]``)."""
+    T = np.asarray(room_from_base, dtype=np.float64)
+    cloud = scan.cloud
+    pts = apply_transform(T, cloud.points)
+    nrm = transform_normals(T, np.asarray(cloud.normals, dtype=np.float32))
+    return extract_patches(pts, nrm, cloud.colors, frame_polygon, height, params, scan=scan.name, info=info)
