@@ -248,7 +248,9 @@ def cmd_reconstruct(args) -> int:
         what = {"align": lambda: f"{m.get('scans')} scans, {m.get('graph_edges')} pose-graph edges, "
                                  f"{m.get('suspicious_scans')} suspicious",
                 "frame": lambda: f"{m.get('vertices')} vertices, {m.get('area_m2')} m², height {m.get('height_m')} m",
-                "lights": lambda: f"{m.get('lights')} lights"}[name]()
+                "lights": lambda: f"{m.get('lights_found')} lights",
+                "shell": lambda: f"texture {m.get('texture_width')} x {m.get('texture_height')}, "
+                                 f"{100 * m.get('inpainted_fraction', 0):.1f} % inpainted"}[name]()
         state = "unchanged, reused" if st.get("reused") else f"{st.get('seconds', 0):.1f} s"
         lines.append(f"  {name}: {what} ({state})")
     for scan, why in res["stages"]["align"].get("suspicious", {}).items():
@@ -363,12 +365,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_preprocess)
 
+    from .recon import STAGES as RECON_STAGES
     s = sub.add_parser("reconstruct", help="preprocessed scans -> scene model (thesis 3.3): alignment, room frame, "
                                            "ceiling lights; each stage cached and reused while its inputs are unchanged")
     s.add_argument("clouds", nargs="+", metavar="CLOUDS",
                    help="a quake preprocess output folder, preprocessed spot folders, or point-cloud files (.ply, .pcd)")
     s.add_argument("--out", required=True, metavar="SCENE", help="scene-model folder to write (plots in SCENE/plots)")
-    s.add_argument("--until", choices=["align", "frame", "lights"], default="lights",
+    s.add_argument("--until", choices=list(RECON_STAGES), default=None,
                    help="stop after this stage (default: all of them)")
     s.add_argument("--force", action="store_true", help="redo every stage even if its inputs did not change")
     s.add_argument("--json", action="store_true", help="print one JSON object")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -19,7 +20,7 @@ import pytest
 from conftest import ROOT
 from quake_addon.recon import evaluation
 from quake_addon.recon.pipeline import ReconParams, reconstruct
-from quake_addon.scene_model import load_scene_model, read_mesh
+from quake_addon.scene_model import load_scene_model, read_mesh, read_mesh_data
 from recon_fixtures import recon_clouds
 from session_fixtures import session_cache_root
 
@@ -114,7 +115,8 @@ def test_the_pipeline_source_never_names_the_truth():
         text = py.read_text()
         for name in TRUTH_NAMES + ('"truth"', "/truth"):
             assert name not in text, f"{py.name} mentions {name}"
-        assert "evaluation" not in text.replace("evaluation only", ""), f"{py.name} imports the evaluation"
+        assert not re.search(r"(from\s+\.+\s*import\s+evaluation|from\s+\S*evaluation\s+import|import\s+\S*evaluation)",
+                             text), f"{py.name} imports the evaluation"
 
 
 def test_scene_model_is_valid_and_close_to_the_truth(tiny3, recon):
@@ -125,6 +127,8 @@ def test_scene_model_is_valid_and_close_to_the_truth(tiny3, recon):
     assert {s.id for s in model.scan_spots} == {"spot_00", "spot_01", "spot_02"}
     v, f = read_mesh(out, model.room.shell_mesh)
     assert len(f) == 4 * 2 + 2 * 2                               # four walls, floor and ceiling
+    mesh = read_mesh_data(out, model.room.shell_mesh)
+    assert mesh.uv is not None and mesh.uv.min() >= 0.0 and mesh.uv.max() <= 1.0
     assert len(model.room.colliders) == 6
     # measured against the truth (evaluation only)
     err = evaluation.scene_errors(model, tiny3[1], tiny3[0] / "room.json")
@@ -137,9 +141,10 @@ def test_scene_model_is_valid_and_close_to_the_truth(tiny3, recon):
     assert light.type == "point" and 2.3 < light.position[2] < 2.4     # a few cm below the ceiling
     # provenance: each stage with its parameters and metrics
     names = [s.name for s in model.provenance.stages]
-    assert names == ["alignment", "room_frame", "ceiling_lights"]
+    assert names == ["alignment", "room_frame", "ceiling_lights", "shell_texture"]
+    assert model.room.shell_texture and (out / model.room.shell_texture).stat().st_size > 10_000
     assert model.provenance.stages[0].parameters["similarity"]["k_rot"] == 60
-    for p in ("similarity.png", "pose_tree.png", "merged_cloud.png", "room_frame.png", "lights.png"):
+    for p in ("similarity.png", "pose_tree.png", "merged_cloud.png", "room_frame.png", "lights.png", "shell.png"):
         assert (out / "plots" / p).stat().st_size > 10_000, p
     assert (out / "recon" / "merged_cloud.ply").exists()
 

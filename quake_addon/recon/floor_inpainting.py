@@ -10,7 +10,8 @@ region by inpainting [46] (Telea; Fig. 3.45).
 
 Here the laser mask comes from the composite of :mod:`.shell_texture`: a texel is invalid when
 every scan whose camera covers it has its view blocked (α < β − tol), i.e. no scan sees the floor
-itself there; texels no camera covers at all (the polar cap straight below a lone scanner) are
+itself there, or (``ShellTextureParams.overhang``) when the laser measured furniture above it;
+texels no camera covers at all (the polar cap straight below a lone scanner) are
 filled too but take no part in GrabCut.  :func:`refine_and_inpaint`, per chart:
 
 1. :func:`grabcut_refine` (with ``grabcut``): the laser mask's invalid texels grown by ``band_m``
@@ -22,17 +23,24 @@ filled too but take no part in GrabCut.  :func:`refine_and_inpaint`, per chart:
    move the boundary by at most ``band_m`` either way.  Texels outside the chart (or unseen) take
    the nearest valid texel's colour for GrabCut, so they add nothing foreign to either colour
    model.  Regions with fewer than ``min_class_px`` texels of either class keep the laser mask.
-2. The refined mask is dilated by ``dilate_m`` (the camera/LRF offset, the blur of the
-   panorama, the penumbra at an object's foot).
+   OpenCV's random generator is seeded per region, so the result does not depend on what ran
+   before.
+2. Islands of valid texels enclosed by the refined mask, smaller than ``island_m2``
+   (:func:`fill_islands`: floor glimpsed between chair legs, or texels GrabCut gave back to the
+   floor inside a region), join it: Telea would otherwise spread their colours, often furniture's,
+   over the whole hole.  Then the mask is dilated by ``dilate_m`` (the camera/LRF offset, the blur
+   of the panorama, the penumbra at an object's foot).
 3. ``cv2.inpaint`` with ``INPAINT_TELEA`` and a neighbourhood of ``radius_m`` fills it (and the
    unseen texels); texels outside the chart are masked as well, so only the chart's own valid
    texels feed the fill.
 
 Parameters (:class:`InpaintParams`, defaults in brackets): ``grabcut`` [True],
 ``grabcut_iterations`` [4], ``band_m`` [0.1], ``min_class_px`` [50], ``dilate_m`` [0.02],
-``radius_m`` [0.05], ``walls`` [False] (refine and fill the walls' invalid texels as well, where
-furniture standing against a wall has left its image; off: the walls keep the best view's colour
-and only their unseen texels are filled).
+``radius_m`` [0.05], ``island_m2`` [0.1], ``walls`` [True] (refine and fill the walls' invalid
+texels as well, where furniture standing against a wall has left its image — it would stay on
+the wall when the furniture falls; off, as in the thesis: the walls keep the best view's colour
+and only their unseen texels are filled).  The ceiling is never refined: what hangs from it is a
+lamp, which the light detector needs to see.
 
 Images are (h, w, 3) uint8 sRGB (what GrabCut and Telea take); masks (h, w) bool; ``texel_m``
 converts the metric parameters to texels.
@@ -43,7 +51,7 @@ import dataclasses
 
 import numpy as np
 
-__all__ = ["InpaintParams", "grabcut_refine", "refine_and_inpaint"]
+__all__ = ["InpaintParams", "grabcut_refine", "fill_islands", "refine_and_inpaint"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,7 +62,8 @@ class InpaintParams:
     min_class_px: int = 50
     dilate_m: float = 0.02
     radius_m: float = 0.05
-    walls: bool = False
+    island_m2: float = 0.1
+    walls: bool = True
 
 
 def _disk(r: int) -> np.ndarray:
@@ -112,6 +121,7 @@ def grabcut_refine(image: np.ndarray, invalid: np.ndarray, domain: np.ndarray, p
         if fg.sum() < params.min_class_px or (~fg).sum() < params.min_class_px:
             continue
         bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+        cv2.setRNGSeed(k)                   # GrabCut's k-means starts from OpenCV's global RNG
         try:
             cv2.grabCut(np.ascontiguousarray(img[r0:r1, c0:c1]), gc, None, bgd, fgd,
                         int(params.grabcut_iterations), cv2.GC_INIT_WITH_MASK)
@@ -121,6 +131,26 @@ def grabcut_refine(image: np.ndarray, invalid: np.ndarray, domain: np.ndarray, p
         res = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
         out[r0:r1, c0:c1][sel] = res[sel]
     return out & domain
+
+
+def fill_islands(mask: np.ndarray, domain: np.ndarray, max_px: float) -> np.ndarray:
+    """``mask`` with every island of non-mask texels of ``domain`` that lies inside the mask (does not
+    touch the image border nor a texel outside ``domain``) and has fewer than ``max_px`` texels
+    added to it."""
+    import cv2
+    free = (domain & ~mask).astype(np.uint8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(free, connectivity=4)
+    if n <= 1:
+        return mask
+    h, w = mask.shape
+    outside = np.pad(~domain, 1, constant_values=True)
+    near_out = cv2.dilate(outside.astype(np.uint8), np.ones((3, 3), np.uint8))[1:-1, 1:-1].astype(bool)
+    touching = np.zeros(n, bool)
+    touching[np.unique(lab[near_out & (lab > 0)])] = True
+    small = stats[:, cv2.CC_STAT_AREA] < max_px
+    fill = small & ~touching
+    fill[0] = False
+    return mask | fill[lab]
 
 
 def refine_and_inpaint(image: np.ndarray, invalid: np.ndarray, unseen: np.ndarray, domain: np.ndarray,
@@ -138,6 +168,7 @@ def refine_and_inpaint(image: np.ndarray, invalid: np.ndarray, unseen: np.ndarra
     uns = np.asarray(unseen, bool) & domain
     if grabcut:
         grab = grabcut_refine(image, inv, domain, params, texel_m, exclude=uns) if params.grabcut else inv
+        grab = fill_islands(grab, domain & ~uns, params.island_m2 / (texel_m * texel_m))
         r = _px(params.dilate_m, texel_m)
         dil = cv2.dilate(grab.astype(np.uint8), _disk(r)).astype(bool) if r > 0 and grab.any() else grab
         final = (dil | uns) & domain

@@ -7,105 +7,114 @@ Gaussian kernel at every point (Eq. 3.17-3.18)::
     d(p) = sum_i w_i(p),   w_i(p) = exp(-|p_i - p|^2 / sigma^2),   sigma = 2 cm, cut at 3 sigma,
 
 extracts a triangle mesh from an iso-surface of ``d`` ("like metaballs", marching cubes) and
-takes the vertex normals as ``-grad d / |grad d|``.  Here:
+takes the vertex normals as ``-grad d / |grad d|``.  Here, in order:
 
 1. **Object space** (:func:`object_frame`): the origin is the centre of the minimum-area
    rectangle around the points' footprint (XY convex hull, rotating calipers) at the height of
-   the object's bottom; X runs along the rectangle's longer side.  The pose (object -> room) is
-   then a yaw and a translation, and boxes axis-aligned in object space hug the object.
-2. **Field** (:func:`kernel_field`): ``d`` on a regular grid of spacing ``voxel_sigmas * sigma``
-   (1 cm) around the points; every point is splatted into the voxels within its cut-off (the
-   kernel factorises per axis, so a point's weights are an outer product of three short 1-D
-   Gaussians; the cut is the cube of half-edge 3 sigma, whose corners beyond the sphere carry
-   less than exp(-9) = 1.2e-4 of a point's peak), vectorised in chunks of points and summed with
-   ``numpy.bincount``.
+   the object's bottom (:func:`object_bottom`); X runs along the rectangle's longer side.  The
+   pose (object -> room) is then a yaw and a translation, and boxes axis-aligned in object space
+   hug the object.
+2. **Field** (:func:`kernel_field`): the kernel sum on a regular grid of spacing
+   ``voxel_sigmas * sigma`` (1 cm) around the points, every point splatted into the voxels within
+   its cut-off.  The kernel factorises per axis, so a point's weights are the outer product of
+   three short 1-D Gaussians (the cut is the cube of half-edge 3 sigma; its corners beyond the
+   sphere carry less than exp(-9) = 1.2e-4 of a point's peak), vectorised over chunks of points
+   and summed with ``numpy.bincount``.  Points falling into one cell of ``voxel / merge_fraction``
+   are first merged into their weighted mean with the summed weight (a close-range scan has
+   millimetre spacing: its many points then cost what a far one's do; the field moves by a few
+   per cent of a kernel at most).
 3. **Density normalisation** (beyond the thesis, ``normalise_density``): each kernel is weighted
-   by ``1 / max(n_i, density_floor * median(n))``, ``n_i`` the number of points within sigma of
-   point ``i`` (kd-tree).  ``n_i`` is exactly the plain field a flat sheet of points produces at
-   the sheet (the integral of the kernel over a plane is pi sigma^2, the area of the disc of
-   radius sigma), so the weighted field is ~1 on any scanned surface whatever the scanner's
-   distance and incidence angle.  The thesis' plain sum with an iso level proportional to the
-   median density is the same for a uniformly dense scan, but lets parts scanned at a quarter of
-   the density (far, grazing) fall apart into blobs.  The floor keeps isolated stray points from
-   being boosted into blobs of their own.
-4. **Iso level** ``iso_level = 0.5`` of that sheet field: at the edge of a half-plane of points
-   the field is exactly half the sheet value, so a sheet's outline is reproduced without
-   shrinking or growing, and a gap narrower than about sigma between two sheets closes.  The
-   surface lies ``sigma * sqrt(ln(1 / iso_level))`` (0.83 sigma) off each scanned sheet, so a
-   part seen from one side only (a desk top seen from above) becomes a closed slab of that double
-   thickness instead of a hole-riddled sheet, and solids come out that much larger on each seen
-   side (the price of closing thin parts with sigma = 2 cm).
-5. **Interior fill** (beyond the thesis, ``fill_interior``): the iso-surface of the kernels alone
-   is a thin shell around the *seen* surfaces; a box seen from three sides would be a hollow cup
-   whose volume is that of its skin.  Space is therefore classified: voxels inside the convex
-   hull of the points are solid unless *carved* as seen-free: from a sample of the surface
-   (one per occupied voxel) rays leave along the normal (which faces the scanner that saw it)
-   and along ``carve_rays`` directions tilted ``carve_cone_deg`` around it, start where the ray
-   leaves its own shell and carve until they meet another shell, leave the hull, or run
-   ``carve_max_m``.  The solid region is opened by ``open_voxels`` (thin unknown slivers between
-   carving rays go) and joined to the kernel field (``max`` of the field and the solid mask
+   by ``1 / max(rho_i pi sigma^2, density_floor * median)``, ``rho_i pi sigma^2`` being the field
+   a flat sheet of point ``i``'s local density produces (:func:`sheet_density`: the plain field
+   and its gradient at the point give the local density *and* the distance to the sheet's edge,
+   so edge points are not mistaken for sparse ones).  The weighted field is then ~1 on every
+   scanned surface whatever the scanner's distance and incidence angle; the thesis' plain sum
+   with one iso level lets parts scanned at a quarter of the density (far, grazing) fall apart
+   and puts denser parts' surfaces farther out.  The floor keeps isolated stray points from being
+   boosted into blobs of their own.
+4. **Iso level** ``iso_level = 0.5`` of that sheet field: at the straight edge of a sheet of
+   points the field is exactly half the sheet value, so a sheet's outline is reproduced without
+   shrinking or growing, and a gap narrower than about sigma between two sheets closes.  Around a
+   sheet the iso-surface is a closed slab reaching ``sigma sqrt(ln(1 / iso_level))`` (0.83 sigma)
+   to either side, so a part seen from one side only (a desk top seen from above) stays a closed
+   slab instead of a hole-riddled sheet.
+5. **Inward offset** (beyond the thesis, ``offset_inward``; needs normals): the kernels are placed
+   that 0.83 sigma *behind* their points (against the normal, which faces the scanner, i.e. out
+   of the object), so the slab's outer face lies on the scanned surface and its thickness is
+   behind it, where the material is.  Without it every seen face grows outwards by 0.83 sigma
+   (1.7 cm), and objects standing on one another (a vase on a desk top) start the simulation
+   interpenetrating by that much.
+6. **Interior fill** (beyond the thesis, ``fill_interior``): the iso-surface of the kernels alone
+   is a thin shell around the *seen* surfaces; a box seen from three sides would be a hollow cup.
+   Space is therefore classified: voxels inside the convex hull of the points are solid unless
+   *carved* as seen-free.  Rays leave one surface sample per occupied voxel along its normal and
+   along ``carve_rays`` directions tilted ``carve_cone_deg`` around it, start where the ray leaves
+   its own shell, and carve until they meet another shell, leave the hull, or run
+   ``carve_max_m``.  Only samples at least ``carve_min_edge_sigmas`` inside their sheet's edge and
+   whose normals agree over 3 x 3 x 3 voxels (``carve_min_coherence``, the norm of the mean unit
+   normal) cast rays: estimated normals are unreliable at edges and on noisy grazing returns, and
+   one wrong normal carves a tunnel through the unseen inside of a solid.  A voxel crossed by
+   ``carve_min_rays`` rays is carved, the carved set is dilated by ``carve_dilate_voxels`` (rays
+   are one voxel thin), the solid region is opened by ``open_voxels`` (thin unknown slivers
+   between rays go) and joined to the kernel field (``max`` of the field and the solid mask
    smoothed by one voxel, whose 0.5 level is the mask's boundary).  A box becomes solid; the knee
-   space of a desk, seen through its front, stays empty.  Without this the mesh is the thesis'
-   shell.
-6. **Bottom**: the field is zeroed below the object's bottom (the ``bottom_percentile`` of the
-   points' heights, robust to a stray low return), and vertices below it are clamped onto it, so
-   an object stands flat on its support instead of on a rounded blob ``0.83 sigma`` lower.
-7. **Marching cubes** (``skimage.measure.marching_cubes``, Lewiner) on the zero-padded grid: the
-   surface is closed by construction; faces are oriented outwards (towards decreasing field).
+   space of a desk, seen through its front, stays mostly empty.  Without this the mesh is the
+   thesis' shell.
+7. **Bottom**: the field is zeroed below the object's bottom (the ``bottom_rank``-th lowest point,
+   robust to a few stray low returns, and unlike a percentile still at the feet of a desk whose
+   legs hold few of its points), and vertices below it are clamped onto it, so the object stands
+   flat on its support.
+8. **Marching cubes** (``skimage.measure.marching_cubes``, Lewiner) on the zero-bordered grid:
+   the surface is closed by construction and oriented outwards (towards decreasing field).
    Components with less than ``min_component_fraction`` of the largest one's area (stray blobs)
    are dropped; holes (none are expected) are filled and the winding is made consistent with
    trimesh, which checks ``is_watertight`` / ``is_winding_consistent``.
-8. **Simplification** to a triangle budget by quadric edge collapse (pymeshlab, topology and
-   boundary preserving; open3d's ``simplify_quadric_decimation`` as the fallback; a result that
-   is no longer watertight is retried less aggressively, at last the unsimplified mesh is kept).
-   Budget: ``triangles_per_m2`` of surface, clamped to ``[min_triangles, max_triangles]``.  A
+9. **Simplification** (:func:`simplify_mesh`) to a triangle budget by quadric edge collapse
+   (pymeshlab, topology and boundary preserving, planar quadrics; open3d's
+   ``simplify_quadric_decimation`` when pymeshlab is missing); a result that is no longer
+   watertight is retried with 1.5x and 2.5x the budget, at last the unsimplified mesh is kept.
+   Budget: ``triangles_per_m2`` of surface clamped to ``[min_triangles, max_triangles]``.  A
    standalone headset's browser rendering at 72 fps handles a few hundred thousand triangles per
    frame including the shadow-map pass, which draws every shadow-casting triangle a second time,
    so about 150 k triangles of scene; with ~20 objects per room (the thesis' rooms have 3-14)
    beside the room shell, 6000 triangles per object keeps the whole scene within that, and
-   quadric decimation keeps flat faces and sharp-ish edges at that budget.  (pymeshlab must be
-   imported after bpy in a process that uses bpy; this module imports it lazily and never imports
-   bpy.)
-9. **Normals**: ``-grad d / |grad d|`` of the field the surface was extracted from, central
-   differences on the grid, trilinearly interpolated at the final vertices; where the gradient
-   vanishes or points inwards (flat bottoms, faces of the fill) the mesh's area-weighted vertex
-   normal is used.
+   quadric decimation keeps flat faces flat and edges sharp at that budget.  (pymeshlab must be
+   imported after bpy in a process that uses bpy; this module imports it lazily and never
+   imports bpy.)
+10. **Normals**: ``-grad d / |grad d|`` of the field the surface was extracted from (central
+    differences on the grid, trilinearly interpolated at the final vertices); where the gradient
+    vanishes or points inwards (flat bottoms, faces of the fill) the mesh's area-weighted vertex
+    normal is used.
 
-Parameters (:class:`MeshParams`, thesis values as defaults)
------------------------------------------------------------
-``sigma_m`` = 0.02
-    kernel standard deviation (m), the thesis' value from the LRF's error model.
-``cutoff_sigmas`` = 3.0
-    kernels are cut at this many sigma (thesis: 3 sigma).
-``voxel_sigmas`` = 0.5
-    grid spacing as a fraction of sigma (1 cm): the kernel is sampled at 2 voxels per sigma,
-    enough for marching cubes to follow a surface whose smallest feature is ~sigma.
-``iso_level`` = 0.5
-    iso level as a fraction of the field a flat sheet of points produces (see 4.).
-``normalise_density`` = True, ``density_floor`` = 0.25
-    density-normalised kernels (see 3.) and the smallest neighbour count, as a fraction of the
-    median, a point is weighted by.
+Parameters (:class:`MeshParams`, thesis values as defaults where the thesis gives one)
+--------------------------------------------------------------------------------------
+``sigma_m`` = 0.02 -- kernel standard deviation (m), the thesis' value from the LRF's error model.
+``cutoff_sigmas`` = 3.0 -- kernels are cut at this many sigma (thesis).
+``voxel_sigmas`` = 0.5 -- grid spacing in sigma (1 cm): two samples per sigma, enough for
+marching cubes to follow a surface whose smallest feature is about sigma.
+``merge_fraction`` = 1.0 -- points are merged in cells of ``voxel / merge_fraction`` (0: never).
+``iso_level`` = 0.5 -- iso level as a fraction of the sheet field (4.).
+``normalise_density`` = True, ``density_floor`` = 0.25 -- density normalisation (3.) and the
+smallest density, as a fraction of the median, a point is weighted by.
+``offset_inward`` = True -- the inward offset (5.).
 ``fill_interior`` = True, ``carve_rays`` = 8, ``carve_cone_deg`` = 35.0, ``carve_max_m`` = 1.0,
-``open_voxels`` = 2
-    interior fill and free-space carving (see 5.): tilted rays per surface sample besides the
-    normal one (0: normals only), their angle to the normal, the longest carving ray, the
-    radius (voxels) of the opening of the solid region.
-``bottom_percentile`` = 0.5
-    percentile of the points' heights taken as the object's bottom (see 6.).
-``min_component_fraction`` = 0.05
-    components smaller than this fraction of the largest component's area are dropped.
-``max_triangles`` = 6000, ``min_triangles`` = 800, ``triangles_per_m2`` = 4000.0
-    the triangle budget (see 8.).
-``chunk_points`` = 2048
-    points splatted per vectorised chunk (memory: ~chunk x (2 cutoff / voxel + 1)^3 x 12 bytes).
+``carve_min_edge_sigmas`` = 1.0, ``carve_min_coherence`` = 0.9, ``carve_min_rays`` = 1,
+``carve_dilate_voxels`` = 1, ``open_voxels`` = 2 -- interior fill and free-space carving (6.).
+``bottom_rank`` = 20 -- the object's bottom is its 20th-lowest point (7.).
+``min_component_fraction`` = 0.05 -- smaller components are dropped (8.).
+``max_triangles`` = 6000, ``min_triangles`` = 800, ``triangles_per_m2`` = 4000.0 -- the triangle
+budget (9.).
+``chunk_points`` = 2048 -- points splatted per vectorised chunk (memory ~ chunk x 13^3 x 16 bytes).
 
 API
 ---
-:func:`object_frame` ``(points, params) -> ObjectFrame`` (yaw, location, footprint size).
-:func:`kernel_field` ``(points, params, *, origin=None, shape=None) -> KernelField``.
-:func:`reconstruct_mesh` ``(points, normals, params) -> ObjectMesh`` (points and normals in
-object space): vertices, faces, vertex normals, metrics (seconds per step, triangle counts
-before / after simplification, watertightness, volume, area).
+``object_frame(points, params) -> ObjectFrame`` (yaw, location, footprint size; ``to_local``,
+``to_world``); ``min_area_rectangle(points_xy) -> (centre, angle, size)``;
+``kernel_field(points, params, *, weights=None, origin=None, shape=None) -> KernelField``;
+``sheet_density(points, normals, params, ...)``; ``reconstruct_mesh(points, normals, params) ->
+ObjectMesh`` (points and normals in object space): vertices, faces, vertex normals, metrics
+(seconds per step, triangle counts before / after simplification, watertightness, volume, area);
+``simplify_mesh(vertices, faces, target_faces) -> (vertices, faces, method)``.
 """
 from __future__ import annotations
 
@@ -115,12 +124,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
-from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.spatial import ConvexHull, QhullError
 
 from ..geometry import convex_hull_2d
 
-__all__ = ["MeshParams", "ObjectFrame", "KernelField", "ObjectMesh", "object_frame", "min_area_rectangle",
-           "neighbour_counts", "kernel_field", "reconstruct_mesh", "simplify_mesh"]
+__all__ = ["MeshParams", "ObjectFrame", "KernelField", "ObjectMesh", "object_frame", "object_bottom",
+           "min_area_rectangle",
+           "sheet_density", "kernel_field", "reconstruct_mesh", "simplify_mesh"]
 
 
 @dataclass(frozen=True)
@@ -133,14 +143,19 @@ class MeshParams:
     iso_level: float = 0.5
     normalise_density: bool = True
     density_floor: float = 0.25
+    offset_inward: bool = True
     fill_interior: bool = True
     carve_rays: int = 8
     carve_cone_deg: float = 35.0
     carve_max_m: float = 1.0
+    carve_min_edge_sigmas: float = 1.0
+    carve_min_coherence: float = 0.9
+    carve_min_rays: int = 1
+    carve_dilate_voxels: int = 1
     open_voxels: int = 2
     bottom_rank: int = 20
     min_component_fraction: float = 0.05
-    merge_fraction: float = 4.0
+    merge_fraction: float = 1.0
     max_triangles: int = 6000
     min_triangles: int = 800
     triangles_per_m2: float = 4000.0
@@ -166,6 +181,11 @@ class MeshParams:
     @property
     def cutoff_m(self) -> float:
         return self.sigma_m * self.cutoff_sigmas
+
+    @property
+    def surface_offset_m(self) -> float:
+        """Distance of the iso-surface from a flat sheet of points: sigma sqrt(ln(1 / iso))."""
+        return self.sigma_m * math.sqrt(math.log(1.0 / self.iso_level))
 
 
 # ------------------------------------------------------------------------------- object frame
@@ -210,6 +230,11 @@ def min_area_rectangle(points_xy) -> tuple[np.ndarray, float, np.ndarray]:
     (radians) and has length ``size[0] >= size[1]``; ``angle`` in (-pi/2, pi/2].
     """
     p = np.asarray(points_xy, np.float64)[:, :2]
+    if len(p) > 64:      # the hull's vertices first (qhull), then the shared helper's ordering
+        try:
+            p = p[ConvexHull(p).vertices]
+        except (QhullError, ValueError):
+            pass
     h = convex_hull_2d(p)
     if len(h) < 3:
         lo, hi = p.min(axis=0), p.max(axis=0)
@@ -261,20 +286,55 @@ def object_frame(points, params: MeshParams = MeshParams()) -> ObjectFrame:
 
 
 # ------------------------------------------------------------------------------------ the field
-def neighbour_counts(points, radius: float, tree: cKDTree | None = None) -> np.ndarray:
-    """Number of points within ``radius`` of each point (itself included), kd-tree."""
+def _edge_table():
+    """r(u) = exp(-u^2) / (sqrt(pi) erfc(-u)) on a grid of u (see :func:`sheet_density`)."""
+    from scipy.special import erfc
+
+    u = np.linspace(-1.5, 4.0, 1101)
+    r = np.exp(-u * u) / (math.sqrt(math.pi) * erfc(-u))
+    return u, r, erfc
+
+
+def sheet_density(points, normals, params: MeshParams = MeshParams(), *, origin=None,
+                  shape=None, return_edge_distance: bool = False):
+    """Per point, the plain field a flat sheet of the point's local density would produce
+    (``rho pi sigma^2``), corrected for the point's distance to the sheet's edge.
+
+    The plain field ``D0 = d(p_i)`` and its gradient give the kernel-weighted first moment of the
+    neighbours, ``D1 = sigma^2 / 2 grad d(p_i)``, of which the part in the surface's tangent
+    plane (``normals``; all of it without) is used.  For a point at ``u`` sigma inside the
+    straight edge of a sheet of density ``rho``: ``D0 = rho pi sigma^2 erfc(-u) / 2`` and
+    ``|D1| / (sigma D0) = exp(-u^2) / (sqrt(pi) erfc(-u))``; the second gives ``u``, the first
+    then ``rho pi sigma^2``.  A plain neighbour count halves at an edge; normalising by it would
+    boost the edges and grow every sheet by about half a sigma.  With
+    ``return_edge_distance``: ``(density, u)``, ``u`` the estimated distance to the nearest edge
+    in sigma (large inside a sheet, ~0 on its edge, negative beyond).
+    """
     p = np.asarray(points, np.float64)
-    tree = cKDTree(p) if tree is None else tree
-    return np.asarray(tree.query_ball_point(p, radius, return_length=True), dtype=np.float64)
+    plain = kernel_field(p, params, weights=np.ones(len(p)), origin=origin, shape=shape)
+    h = plain.spacing
+    d0 = _trilinear(plain.values, plain.origin, h, p)
+    grad = np.stack(np.gradient(plain.values, h), axis=-1)
+    d1 = _trilinear(grad, plain.origin, h, p) * (params.sigma_m ** 2 / 2)
+    if normals is not None:
+        n = np.asarray(normals, np.float64)
+        d1 = d1 - np.einsum("ij,ij->i", d1, n)[:, None] * n
+    ratio = np.linalg.norm(d1, axis=1) / np.maximum(d0 * params.sigma_m, 1e-300)
+    u_tab, r_tab, erfc = _edge_table()
+    # r decreases with u: interpolate on the reversed table; clamp to the table's range
+    u = np.interp(ratio, r_tab[::-1], u_tab[::-1])
+    dens = 2.0 * d0 / erfc(-u)
+    return (dens, u) if return_edge_distance else dens
 
 
 @dataclass
 class KernelField:
     """The field on a grid: ``values[i, j, k]`` at ``origin + (i, j, k) * spacing``.
 
-    ``weights``: the per-point kernel weights used (1 for the thesis' plain sum); ``sheet_value``:
-    what a flat sheet of points at the typical density produces (1 when density-normalised, the
-    median neighbour count within sigma otherwise), the unit of ``MeshParams.iso_level``.
+    ``weights``: the per-point kernel weights used (1 for the thesis' plain sum);
+    ``sheet_value``: the field a flat sheet of points produces, the unit of
+    ``MeshParams.iso_level`` (1 for density-normalised weights; :func:`reconstruct_mesh` sets the
+    median sheet density for the plain sum).
     """
 
     values: np.ndarray
@@ -291,19 +351,14 @@ def kernel_field(points, params: MeshParams = MeshParams(), *, weights=None, ori
                  shape=None) -> KernelField:
     """Sum of Gaussian kernels (Eq. 3.17-3.18) at the points, on a grid (see module docstring, 2.-3.).
 
-    ``weights``: per-point kernel weights (default: density-normalised per ``params``);
+    ``weights``: per-point kernel weights (default 1: the thesis' plain sum);
     ``origin``/``shape``: the grid (default: the points' bounds padded by the cut-off + 2 voxels).
     """
     p = np.asarray(points, np.float64)
     h, sigma = params.voxel_m, params.sigma_m
     sheet = 1.0
     if weights is None:
-        counts = neighbour_counts(p, sigma)
-        med = float(np.median(counts))
-        if params.normalise_density:
-            weights = 1.0 / np.maximum(counts, params.density_floor * med)
-        else:
-            weights, sheet = np.ones(len(p)), med
+        weights = np.ones(len(p))
     weights = np.asarray(weights, np.float64)
     pad = params.cutoff_m + 2 * h
     if origin is None:
@@ -431,7 +486,16 @@ def _carve(shell: np.ndarray, hull: np.ndarray, points, normals, origin, spacing
     cnt = np.bincount(inv).astype(np.float64)
     start = np.stack([np.bincount(inv, weights=points[:, k]) for k in range(3)], 1) / cnt[:, None]
     nsum = np.stack([np.bincount(inv, weights=normals[:, k]) for k in range(3)], 1)
-    ok = np.linalg.norm(nsum, axis=1) > 1e-9
+    # Normal coherence over the 3 x 3 x 3 voxels around each sample: |mean of the unit normals|.
+    # Edges, corners and noisy grazing returns have incoherent (estimated) normals, and one
+    # wrong normal would carve a tunnel through the unseen inside of a solid.
+    grids = np.zeros((4,) + shell.shape, np.float32)
+    for k in range(3):
+        grids[k].ravel()[uniq] = nsum[:, k]
+    grids[3].ravel()[uniq] = cnt
+    box = [ndimage.uniform_filter(g, size=3, mode="constant") for g in grids]
+    coh = (np.sqrt(sum(b.ravel()[uniq] ** 2 for b in box[:3])) / np.maximum(box[3].ravel()[uniq], 1e-12))
+    ok = (np.linalg.norm(nsum, axis=1) > 1e-9) & (coh >= params.carve_min_coherence)
     start, nsum = start[ok], nsum[ok]
     dirs = _ray_directions(nsum, params.carve_rays, params.carve_cone_deg)      # (S, D, 3)
     D = dirs.shape[1]
@@ -440,7 +504,7 @@ def _carve(shell: np.ndarray, hull: np.ndarray, points, normals, origin, spacing
     step = spacing
     n_steps = int(math.ceil(params.carve_max_m / step)) + 1
     shell_f, hull_f = shell.ravel(), hull.ravel()
-    carved = np.zeros(shell.size, bool)
+    hits = np.zeros(shell.size, np.int32)
     stride = np.array([shape[1] * shape[2], shape[2], 1], np.int64)
     exited = np.zeros(len(o), bool)
     active = np.arange(len(o))
@@ -456,12 +520,15 @@ def _carve(shell: np.ndarray, hull: np.ndarray, points, normals, origin, spacing
         # leave the own shell first, then carve until another shell, the hull's end or the grid's
         stop = ex & (occ | ~inh)
         carve = ex & ~stop
-        carved[fl[carve]] = True
+        np.add.at(hits, fl[carve], 1)
         exited[active] = ex
         # rays still inside their own shell after 3 sigma never leave it: drop them too
         keep = ~stop & (ex | (k * step < params.cutoff_m))
         active = active[keep]
-    return carved.reshape(shell.shape)
+    carved = (hits >= params.carve_min_rays).reshape(shell.shape)
+    if params.carve_dilate_voxels > 0:      # rays are one voxel thin: close the gaps between them
+        carved = ndimage.binary_dilation(carved, iterations=params.carve_dilate_voxels) & ~shell
+    return carved
 
 
 # ------------------------------------------------------------------------------------ the mesh
@@ -537,10 +604,12 @@ def simplify_mesh(vertices, faces, target_faces: int) -> tuple[np.ndarray, np.nd
 
 
 def reconstruct_mesh(points, normals=None, params: MeshParams = MeshParams()) -> ObjectMesh:
-    """Closed mesh of an object's points (object space, bottom at z = 0 or wherever it is).
+    """Closed mesh of an object's points (object space, Z up; see the module docstring).
 
-    ``normals`` (N, 3), facing the scanner that saw each point, are used only to carve free space
-    for the interior fill (``params.fill_interior``); without them the hull is filled whole.
+    ``normals`` (N, 3), facing the scanner that saw each point, give the tangent planes of the
+    density estimate, the inward offset (5.) and the free-space carving of the interior fill
+    (6.); without them the kernels sit on the points and the whole convex hull is filled.
+    Raises ValueError for fewer than 4 points or a field that never reaches the iso level.
     """
     import trimesh
     from skimage.measure import marching_cubes
@@ -556,7 +625,23 @@ def reconstruct_mesh(points, normals=None, params: MeshParams = MeshParams()) ->
     # Put a voxel layer exactly on the bottom so that zeroing below it cuts the field there.
     lo = p.min(axis=0) - pad
     lo[2] = bottom - h * math.ceil((bottom - lo[2]) / h)
-    fld = kernel_field(p, params, origin=lo)
+    n_unit = None
+    if normals is not None and len(normals) == len(p):
+        n = np.asarray(normals, np.float64)
+        nn = np.linalg.norm(n, axis=1, keepdims=True)
+        n_unit = np.where(nn > 1e-12, n / np.maximum(nn, 1e-12), 0.0)
+    kernels_at = p
+    if params.offset_inward and n_unit is not None:
+        kernels_at = p - params.surface_offset_m * n_unit
+    shape = tuple(int(x) for x in np.ceil((p.max(axis=0) + pad - lo) / h) + 1)
+    dens, edge_u = sheet_density(p, n_unit, params, origin=lo, shape=shape, return_edge_distance=True)
+    med = float(np.median(dens))
+    if params.normalise_density:
+        weights, sheet = 1.0 / np.maximum(dens, params.density_floor * med), 1.0
+    else:
+        weights, sheet = np.ones(len(p)), med
+    fld = kernel_field(kernels_at, params, weights=weights, origin=lo, shape=shape)
+    fld.sheet_value = sheet
     times["field_s"] = time.perf_counter() - t0
     iso = params.iso_level
     values = fld.values / fld.sheet_value
@@ -567,8 +652,9 @@ def reconstruct_mesh(points, normals=None, params: MeshParams = MeshParams()) ->
     if params.fill_interior:
         shell = values >= iso
         hull = _hull_mask(p, fld.origin, h, values.shape)
-        if normals is not None and len(normals) == len(p):
-            carved = _carve(shell, hull, p, np.asarray(normals, np.float64), fld.origin, h, params)
+        if n_unit is not None:
+            src = edge_u >= params.carve_min_edge_sigmas
+            carved = _carve(shell, hull, p[src], n_unit[src], fld.origin, h, params)
         else:
             carved = np.zeros_like(hull)
         solid = hull & ~carved
@@ -584,6 +670,8 @@ def reconstruct_mesh(points, normals=None, params: MeshParams = MeshParams()) ->
     times["fill_s"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
+    if not values.max() > iso:
+        raise ValueError("the kernel field never reaches the iso level: too few points for a surface")
     verts, faces, _, _ = marching_cubes(values, level=iso, spacing=(h, h, h),
                                         gradient_direction="descent", allow_degenerate=False)
     verts = verts + fld.origin

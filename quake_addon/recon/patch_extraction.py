@@ -3,63 +3,80 @@
 Objects are cut out of every scan separately, before anything is merged: a merged cloud carries
 the ghosting of imperfect alignment (a chair leg twice, a box face doubled), a single scan has
 distortion but no ghosts.  Per scan, in the room frame (``room_from_base`` = the frame's
-``room_from_aligned`` @ the scan's alignment pose), three steps:
+``room_from_aligned`` @ the scan's alignment pose), three steps (:func:`extract_patches`,
+:func:`scan_patches` for a :class:`~.inputs.ScanInput`):
 
 1. **Deform the room mesh** (:func:`deform_room_mesh`).  The room frame extruded from the floor
    (z = 0) to the ceiling (:func:`~quake_addon.scene_model.shell.extruded_shell_mesh`), welded and
-   refined by longest-edge bisection until no edge is longer than ``edge_m`` (so it can bend
-   locally), is moved towards the scan's points by gradient descent on Eq. 3.16,
-   J(V) = Σ_p min_q ||p − q||².  The derivative is the thesis' approximation: every point is
-   projected onto its nearest triangle (open3d ``RaycastingScene.compute_closest_points``, an AABB
-   tree like the thesis' CGAL one, giving the triangle and the barycentric coordinates of the
-   foot point) and its residual p − q is distributed to the triangle's three vertices with those
-   barycentric weights.  Each step moves a vertex by ``step`` times the weighted *mean* of its
-   residuals (the gradient divided by the vertex's total weight plus ``prior_weight``: a diagonal
-   preconditioner, so one step size fits a vertex under a thousand points and one under three),
-   then smooths the displacement field with one Jacobi step of the umbrella Laplacian (weight
-   ``smooth``) so that neighbouring vertices move alike and the mesh cannot fold; the rest shape
-   is not smoothed, so the room's corners stay sharp.  Only points closer to the mesh than
-   ``capture_m`` whose normal agrees with the triangle's inward normal (cosine ≥ ``normal_cos``)
-   pull: furniture standing at a wall or on the floor (a desk side at right angles to the wall, a
-   box top 30 cm above the floor) does not drag the room inwards.  What is minimised is therefore
-   the truncated J: Σ_p min(d_p, capture_m)² with d_p = capture_m for points whose normal does not
-   agree; a step that does not lower it is retried at half the step size (backtracking), so the
-   J returned per iteration never increases.  The fit runs on the scan averaged on a
-   ``fit_sample_m`` grid (bounded time; the walls are planes at that scale).
-2. **Reject boundary and exterior points**: points closer to the deformed walls or ceiling than
-   ``boundary_m`` (the thesis' conservative 15 cm: better to lose some inside points than to keep
-   boundary ones), closer to the deformed floor than ``floor_boundary_m``, outside the frame
-   polygon, below the floor or above the ceiling.
+   refined by longest-edge bisection until no edge is longer than ``edge_m`` (:func:`room_mesh`,
+   :func:`subdivide_mesh`: conforming, so it can bend locally without cracks), is moved towards
+   the scan's points by gradient descent on Eq. 3.16, J(V) = Σ_p min_q ||p − q||².  The
+   derivative is the thesis' approximation: every point is projected onto its nearest triangle
+   (open3d ``RaycastingScene.compute_closest_points``, an AABB tree like the thesis' CGAL one,
+   giving the triangle and the barycentric coordinates of the foot point) and its residual
+   p − q is distributed to the triangle's three vertices with those barycentric weights.  Each
+   step moves a vertex by ``step`` times the weighted *mean* of its residuals (the gradient
+   divided by the vertex's total weight plus ``prior_weight``: a diagonal preconditioner, so one
+   step size suits a vertex under a thousand points and one under three), then smooths the
+   displacement field with one Jacobi step of the umbrella Laplacian (weight ``smooth``): a small
+   regularisation so that neighbouring vertices move alike and the mesh cannot fold; the rest
+   shape is not smoothed, so the room's corners stay sharp.  The points that pull are fixed
+   before the first step: those closer to the undeformed mesh than ``capture_m`` whose normal
+   agrees with their triangle's inward normal (cosine ≥ ``normal_cos``).  Furniture standing at
+   a wall or on the floor (a desk side at right angles to the wall, a box top above the floor)
+   therefore does not drag the room inwards, and the mesh cannot creep into furniture by
+   capturing more of it as it moves.  What is minimised is the truncated J,
+   Σ_p min(d_p, capture_m)² (d_p = capture_m for the points that do not pull); a step that does
+   not lower it is retried at half the step size (backtracking, down to 1/64), so the J returned
+   per iteration never increases.  The fit runs on the scan averaged on a ``fit_sample_m`` grid
+   (bounded time; the walls are planes at that scale).
+2. **Reject boundary and exterior points** (:func:`interior_mask`): points closer to the
+   deformed ceiling than ``boundary_m`` (the thesis' conservative 15 cm: better to lose inside
+   points than to keep boundary ones), to the deformed walls than ``wall_boundary_m``, to the
+   deformed floor than ``floor_boundary_m``; points outside the frame polygon, below the floor or
+   above the ceiling.
 3. **Euclidean clustering** (:func:`euclidean_clusters`, PCL's definition: connected components
    of the graph joining points closer than ``tolerance_m`` = 2 cm) of what is left; clusters of
-   fewer than ``min_points`` = 100 points are outliers.  The clusters are the patches.
+   fewer than ``min_points`` = 100 points are outliers.  The clusters are the patches, numbered
+   by size.  Implemented with ``scipy.spatial.cKDTree.query_pairs`` and
+   ``scipy.sparse.csgraph.connected_components`` rather than open3d's ``cluster_dbscan(eps,
+   min_points=1)`` (the same components): both enumerate every neighbour pair, the k-d tree in
+   one vectorised call, DBSCAN point by point, and the pairs can be filtered before the
+   components are taken, which the resting cut below needs.
 
-Beyond the thesis:
+Beyond the thesis (``PatchParams.thesis()`` switches all of it off):
 
-- ``floor_boundary_m`` (3 cm; the thesis uses 15 cm for the whole boundary).  The floor is a
-  plane that the scanner measures to about a centimetre; with 15 cm, every object would lose its
-  lowest 15 cm, which is exactly what carries its support polygon (feet, casters, the star base of
-  an office chair, the bottom of a box), and objects lower than 15 cm would vanish.
-  ``floor_boundary_m = None`` uses ``boundary_m`` for the floor too (the thesis).
+- ``floor_boundary_m`` (3 cm) and ``wall_boundary_m`` (5 cm) instead of 15 cm everywhere.  The
+  floor is a plane that the scanner measures to about a centimetre and that the deformed mesh
+  follows closely; with 15 cm every object loses its lowest 15 cm, which is what carries its
+  support polygon (feet, casters, the star base of an office chair, the bottom of a box), and
+  objects lower than that vanish.  At the walls, 15 cm removes the back of everything that stands
+  against one (a desk's back legs, a bed's side), leaving objects whose centre of mass lies
+  behind their visible support.  The ceiling keeps 15 cm (lamps hang from it).  ``None`` uses
+  ``boundary_m``.
 - **Objects resting on a horizontal surface are cut from it** (``separate_resting``).  Euclidean
   clustering joins everything that touches, so a vase on a desk is one patch with the desk and
   physical reasoning could never tell them apart.  Horizontal surfaces (:func:`horizontal_surfaces`:
-  connected components of points whose normal is within ``surface_normal_cos`` of vertical, flat
-  to ``surface_max_dz_m`` and at least ``surface_min_area_m2`` big) are found among the inside
-  points; a point higher than ``rest_gap_m`` above a surface and at least ``rest_margin_m`` inside
-  its outline (its 2-D convex hull) is *resting on* it, and the clustering graph loses its edges
-  to points at or below that height.  What stands on a desk top, a shelf board or a box is thereby
-  its own patch, while parts of the same piece that rise at a surface's edge (a shelf's side
-  panels, a chair's backrest) stay joined.  The surfaces are kept with their patch
-  (``Patch.surfaces``): stability reasoning (3.3.6) uses them as the support surfaces of the
-  objects.
+  connected components, at ``surface_tolerance_m`` (wider than ``tolerance_m``: a desk top seen at
+  a grazing angle is sparse), of points whose normal is within ``surface_normal_cos`` of
+  vertical, flat to ``surface_max_dz_m`` and at least ``surface_min_area_m2`` big) are found among
+  the inside points; a point higher than ``rest_gap_m`` above a surface and at least
+  ``rest_margin_m`` inside its outline (its 2-D convex hull) *rests on* it, and the clustering
+  graph loses its edges to points at or below that height.  What stands on a desk top, a shelf
+  board or a box is thereby its own patch, while parts of the same piece that rise at a surface's
+  edge (a shelf's side panels, a chair's backrest) stay joined.  The surfaces are kept with the
+  patch holding most of their points (``Patch.surfaces``): stability reasoning (3.3.6) uses them
+  as support surfaces.
+- ``min_view_cos`` (0: off): inside points whose normal is more than arccos(min_view_cos) from
+  their viewing ray are dropped (mixed-pixel veils that bridge neighbouring objects lie along the
+  rays; real surfaces seen at grazing angles go with them).
 
 Parameters (:class:`PatchParams`): ``edge_m`` = 0.25, ``iterations`` = 30, ``step`` = 0.5,
 ``prior_weight`` = 1.0, ``smooth`` = 0.25, ``capture_m`` = 0.10, ``normal_cos`` = 0.7,
-``fit_sample_m`` = 0.05, ``boundary_m`` = 0.15, ``floor_boundary_m`` = 0.03, ``tolerance_m`` =
-0.02, ``min_points`` = 100, ``separate_resting`` = True, ``surface_normal_cos`` = 0.94,
-``surface_max_dz_m`` = 0.02, ``surface_min_area_m2`` = 0.01, ``rest_gap_m`` = 0.01,
-``rest_margin_m`` = 0.02.
+``fit_sample_m`` = 0.05, ``boundary_m`` = 0.15, ``wall_boundary_m`` = 0.05, ``floor_boundary_m`` =
+0.03, ``min_view_cos`` = 0.0, ``tolerance_m`` = 0.02, ``min_points`` = 100, ``separate_resting`` =
+True, ``surface_normal_cos`` = 0.94, ``surface_tolerance_m`` = 0.05, ``surface_max_dz_m`` = 0.02,
+``surface_min_area_m2`` = 0.01, ``rest_gap_m`` = 0.01, ``rest_margin_m`` = 0.02.
 """
 from __future__ import annotations
 
@@ -92,11 +109,14 @@ class PatchParams:
     normal_cos: float = 0.7
     fit_sample_m: float = 0.05
     boundary_m: float = 0.15
+    wall_boundary_m: float | None = 0.05
     floor_boundary_m: float | None = 0.03
+    min_view_cos: float = 0.0
     tolerance_m: float = 0.02
     min_points: int = 100
     separate_resting: bool = True
     surface_normal_cos: float = 0.94
+    surface_tolerance_m: float = 0.05
     surface_max_dz_m: float = 0.02
     surface_min_area_m2: float = 0.01
     rest_gap_m: float = 0.01
@@ -104,8 +124,9 @@ class PatchParams:
 
     @classmethod
     def thesis(cls) -> "PatchParams":
-        """The thesis' method: 15 cm from the whole boundary, no cut between resting objects."""
-        return cls(floor_boundary_m=None, separate_resting=False)
+        """The thesis' method: 15 cm from the whole boundary, no cut between resting objects, no
+        grazing filter."""
+        return cls(wall_boundary_m=None, floor_boundary_m=None, separate_resting=False)
 
 
 @dataclasses.dataclass
@@ -129,6 +150,7 @@ class Patch:
     normals: np.ndarray                # (n, 3) float32, towards the scanner
     colours: np.ndarray | None         # (n, 3) uint8
     surfaces: list[Surface] = dataclasses.field(default_factory=list)
+    origin: np.ndarray | None = None   # the scanner (sensor origin) in the room frame
 
     @property
     def key(self) -> tuple[str, int]:
@@ -260,14 +282,22 @@ def deform_room_mesh(vertices, faces, points, params: PatchParams = PatchParams(
     cap2 = float(params.capture_m) ** 2
     A = _umbrella(f, len(V0))
 
+    # the points that pull: near the undeformed mesh, normal agreeing with the nearest triangle's
+    q, prim, _ = _closest(V0, f, P32)
+    pull = np.einsum("ij,ij->i", pts - q, pts - q) < cap2
+    if use_normals:
+        pull &= np.einsum("ij,ij->i", nrm, _face_normals(V0, f)[prim]) >= params.normal_cos
+    pts, P32 = pts[pull], P32[pull]
+    rest = float(np.count_nonzero(~pull)) * cap2
+    if len(pts) == 0:                                   # nothing near the room's surfaces: nothing to fit
+        return V0.copy(), np.array([rest])
+
     def evaluate(V):
         q, prim, uv = _closest(V, f, P32)
         r = pts - q
         d2 = np.einsum("ij,ij->i", r, r)
-        ok = d2 < cap2
-        if use_normals:
-            ok &= np.einsum("ij,ij->i", nrm, _face_normals(V, f)[prim]) >= params.normal_cos
-        J = float(np.sum(np.where(ok, d2, cap2)))
+        ok = np.ones(len(pts), dtype=bool)
+        J = float(np.sum(np.minimum(d2, cap2))) + rest
         return J, ok, r, prim, uv
 
     D = np.zeros_like(V0)
@@ -302,6 +332,13 @@ def deform_room_mesh(vertices, faces, points, params: PatchParams = PatchParams(
 
 
 # ------------------------------------------------------------------------ boundary and exterior
+def _boundaries(params: PatchParams) -> tuple[float, float, float]:
+    """Rejection distance from the walls, the floor and the ceiling (part 0, 1, 2)."""
+    b = float(params.boundary_m)
+    return (b if params.wall_boundary_m is None else float(params.wall_boundary_m),
+            b if params.floor_boundary_m is None else float(params.floor_boundary_m), b)
+
+
 def interior_mask(points, vertices, faces, part, polygon, height: float,
                   params: PatchParams = PatchParams()) -> tuple[np.ndarray, dict]:
     """Which points are inside the room, away from its (deformed) boundary (step 2).
@@ -315,9 +352,9 @@ def interior_mask(points, vertices, faces, part, polygon, height: float,
     part = np.asarray(part)
     P32 = pts.astype(np.float32)
     exterior = ~points_in_polygon(pts[:, :2], polygon) | (pts[:, 2] < 0.0) | (pts[:, 2] > float(height))
-    floor_b = params.boundary_m if params.floor_boundary_m is None else params.floor_boundary_m
     boundary = np.zeros(len(pts), dtype=bool)
-    for sel, limit in ((part != 1, params.boundary_m), (part == 1, floor_b)):
+    for k, limit in enumerate(_boundaries(params)):
+        sel = part == k
         if not np.any(sel):
             continue
         q, _, _ = _closest(v, f[sel], P32)
@@ -378,7 +415,7 @@ def horizontal_surfaces(points, normals, params: PatchParams = PatchParams()) ->
     if len(up) < 10:
         return [], []
     cell = 0.02
-    lab = euclidean_clusters(pts[up], params.tolerance_m, 10)
+    lab = euclidean_clusters(pts[up], params.surface_tolerance_m, 10)
     out, members = [], []
     for k in range(int(lab.max()) + 1 if len(lab) else 0):
         idx = up[lab == k]
@@ -428,7 +465,7 @@ def _resting_cut(points: np.ndarray, surfaces: list[Surface], params: PatchParam
 
 # ------------------------------------------------------------------------------------- patches
 def extract_patches(points, normals, colours, frame_polygon, height: float, params: PatchParams = PatchParams(),
-                    *, scan: str = "", info: dict | None = None) -> list[Patch]:
+                    *, scan: str = "", origin=None, info: dict | None = None) -> list[Patch]:
     """The patches of one scan (thesis 3.3.5): ``points`` (N, 3), ``normals`` (N, 3, facing the
     scanner), ``colours`` (N, 3) uint8 or None, all in the room frame; ``frame_polygon`` (K, 2) and
     ``height`` of the room frame.  ``info``, when a dict, receives the counts, J per iteration and
@@ -441,6 +478,13 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
     vd, J = deform_room_mesh(v, f, pts, params, normals=nrm)
     t1 = time.perf_counter()
     keep, reasons = interior_mask(pts, vd, f, part, poly, height, params)
+    if params.min_view_cos > 0 and origin is not None:
+        view = pts - np.asarray(origin, dtype=np.float64).reshape(1, 3)
+        cos = np.abs(np.einsum("ij,ij->i", view, nrm.astype(np.float64)))
+        cos /= np.maximum(np.linalg.norm(view, axis=1), 1e-9)
+        grazing = keep & (cos < params.min_view_cos)
+        reasons["grazing"] = int(np.count_nonzero(grazing))
+        keep &= ~grazing
     idx = np.flatnonzero(keep)
     ip, inrm = pts[idx], nrm[idx]
     t2 = time.perf_counter()
@@ -452,7 +496,8 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
         sel = np.flatnonzero(lab == k)
         g = idx[sel]
         patches.append(Patch(scan=scan, index=k, points=pts[g], normals=nrm[g],
-                             colours=None if colours is None else np.asarray(colours)[g]))
+                             colours=None if colours is None else np.asarray(colours)[g],
+                             origin=None if origin is None else np.asarray(origin, dtype=np.float64).reshape(3)))
     for s, m in zip(surfaces, members):                 # each surface to the patch holding most of it
         lm = lab[m]
         lm = lm[lm >= 0]
@@ -477,4 +522,6 @@ def scan_patches(scan, room_from_base, frame_polygon, height: float, params: Pat
     cloud = scan.cloud
     pts = apply_transform(T, cloud.points)
     nrm = transform_normals(T, np.asarray(cloud.normals, dtype=np.float32))
-    return extract_patches(pts, nrm, cloud.colors, frame_polygon, height, params, scan=scan.name, info=info)
+    origin = apply_transform(T, np.asarray(scan.origin, dtype=np.float64).reshape(1, 3))[0]
+    return extract_patches(pts, nrm, cloud.colors, frame_polygon, height, params, scan=scan.name, origin=origin,
+                           info=info)

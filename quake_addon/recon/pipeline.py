@@ -5,12 +5,14 @@ Stages, in order (``until`` stops after one of them):
 ``align``   (3.3.2, :mod:`.scan_alignment`): every scan's pose in one frame;
 ``frame``   (3.3.3, :mod:`.room_frame`): the room frame polygon and height, which also fixes the
             scene's coordinates (walls along X/Y, floor z = 0);
-``lights``  (3.3.4, :mod:`.ceiling_lights`): point lights under the ceiling.
+``lights``  (3.3.4, :mod:`.ceiling_lights`): point lights under the ceiling;
+``shell``   (3.3.7, Appendix A, :mod:`.shell_texture`, :mod:`.floor_inpainting`): the shell's UV
+            atlas and texture from the panoramas, the floor under furniture inpainted.
 
 From ``frame`` on the output folder is a valid scene model (``docs/scene_model.md``): the room
-frame, its Z range, an extruded shell mesh and box colliders per wall, floor and ceiling, the
-lights, the scan spots with their poses, and provenance with every stage's parameters and
-metrics.  Objects come with Reconstruction II (3.3.5-3.3.8); until then the model has none.
+frame, its Z range, an extruded shell mesh (textured from ``shell`` on, grey before) and box
+colliders per wall, floor and ceiling, the lights, the scan spots with their poses, and provenance
+with every stage's parameters and metrics.
 
 Caching: each stage's result is kept in ``OUT/recon/<stage>.json`` with a key (a hash of the
 scans' keys, the stage's parameters, the keys of the stages before it and
@@ -45,17 +47,17 @@ from ..geometry import apply_transform, matrix_to_quat
 from ..preprocess.point_cloud import PointCloud, write_ply
 from ..scene_model import (Light, Pose, Provenance, Room, ScanSpot, SceneModel, Stage, extruded_shell_mesh,
                            room_box_colliders, save_scene_model, write_mesh)
-from . import plots
+from . import STAGES, plots
 from .ceiling_lights import LightDetection, LightParams, detect_lights, plot_lights
 from .inputs import ReconError, ScanInput, load_scan_inputs
 from .room_frame import FrameParams, RoomFrame, extract_room_frame, merge_scans
 from .scan_alignment import AlignmentParams, AlignmentResult, align_scans
+from .shell_texture import ShellTextureParams, plot_shell, texture_shell, write_texture_png
 
 __all__ = ["RECON_VERSION", "STAGES", "ReconParams", "reconstruct", "stderr_progress"]
 
 #: Bump when a stage's output changes for the same inputs: cached stages are then redone.
 RECON_VERSION = 1
-STAGES = ("align", "frame", "lights")
 TOOL = "quake reconstruct"
 CACHE = "recon"
 PLOTS = "plots"
@@ -74,6 +76,7 @@ class ReconParams:
     alignment: AlignmentParams = AlignmentParams()
     frame: FrameParams = FrameParams()
     lights: LightParams = LightParams()
+    shell: ShellTextureParams = ShellTextureParams()
     room_friction: float = 0.5
     room_restitution: float = 0.1
     collider_thickness_m: float = 0.25
@@ -122,18 +125,25 @@ def _stage(name: str, params, metrics: dict, inputs: list[str]) -> Stage:
     return Stage(name=name, parameters=json_safe(dataclasses.asdict(params)), metrics=flat, inputs=inputs)
 
 
-def _write_scene(out: Path, scans: Sequence[ScanInput], align: AlignmentResult, frame: RoomFrame,
-                 lights: LightDetection | None, params: ReconParams, scan_inputs: list[str]) -> Path:
+def _untextured_shell(out: Path, frame: RoomFrame) -> dict:
+    """The extruded shell with grey vertex colours (until the shell stage textures it)."""
     v, f, uv, part = extruded_shell_mesh(frame.polygon, 0.0, frame.height)
     v = np.round(v, 6)                     # micrometres: the name below hashes them
-    grey = np.full((len(v), 3), 0.8)
     digest = hashlib.sha256(np.ascontiguousarray(v).tobytes() + np.ascontiguousarray(f).tobytes()).hexdigest()[:12]
-    shell_rel = f"meshes/room_shell_{digest}.ply"
-    write_mesh(out, shell_rel, v, f, vertex_colors=grey, uv=uv)
-    room = Room(frame=frame.polygon, z_min=0.0, z_max=frame.height, shell_mesh=shell_rel,
+    mesh = f"meshes/room_shell_{digest}.ply"
+    write_mesh(out, mesh, v, f, vertex_colors=np.full((len(v), 3), 0.8), uv=uv)
+    return {"mesh": mesh, "texture": None, "untextured": True}
+
+
+def _write_scene(out: Path, scans: Sequence[ScanInput], align: AlignmentResult, frame: RoomFrame,
+                 lights: LightDetection | None, shell: dict, params: ReconParams, scan_inputs: list[str],
+                 stage_metrics: dict) -> Path:
+    room = Room(frame=frame.polygon, z_min=0.0, z_max=frame.height, shell_mesh=shell["mesh"],
+                shell_texture=shell.get("texture"),
                 colliders=room_box_colliders(frame.polygon, 0.0, frame.height, params.collider_thickness_m),
                 friction=params.room_friction, restitution=params.room_restitution,
-                extras={"reconstruction": {"untextured": True, "face_part": "wall k = 0..n-1, floor n, ceiling n+1"}})
+                extras={"reconstruction": {"untextured": bool(shell.get("untextured")),
+                                           "face_part": "wall k = 0..n-1, floor n, ceiling n+1"}})
     spots = []
     for k, s in enumerate(scans):
         T = frame.room_from_aligned @ align.poses[k]
@@ -152,6 +162,8 @@ def _write_scene(out: Path, scans: Sequence[ScanInput], align: AlignmentResult, 
               _stage("room_frame", params.frame, frame.metrics, ["recon/align.json"])]
     if lights is not None:
         stages.append(_stage("ceiling_lights", params.lights, lights.metrics, ["recon/frame.json"]))
+    if "shell" in stage_metrics:
+        stages.append(_stage("shell_texture", params.shell, stage_metrics["shell"], ["recon/frame.json"]))
     model = SceneModel(room=room, provenance=Provenance.new(TOOL, __version__, stages), lights=light_list,
                        objects=[], scan_spots=spots,
                        extras={"reconstruction": {
@@ -159,14 +171,16 @@ def _write_scene(out: Path, scans: Sequence[ScanInput], align: AlignmentResult, 
                            "merged_cloud": f"{CACHE}/merged_cloud.ply", "plots": f"{PLOTS}/",
                            "objects": "none yet: object extraction is thesis 3.3.5-3.3.8 (Reconstruction II)"}})
     scene = save_scene_model(model, out)
-    for old in (out / "meshes").glob("room_shell_*.ply"):       # meshes no scene names any more
-        if old.name != Path(shell_rel).name:
-            old.unlink(missing_ok=True)
+    named = {rel for _, rel in model.files()}
+    for folder, pattern in (("meshes", "room_shell_*"), ("textures", "room_shell_*")):   # no scene names them now
+        for old in (out / folder).glob(pattern):
+            if f"{folder}/{old.name}" not in named:
+                old.unlink(missing_ok=True)
     return scene
 
 
 # ---------------------------------------------------------------------------------- the stages
-def reconstruct(inputs, out_dir, *, until: str = "lights", params: ReconParams = ReconParams(),
+def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParams = ReconParams(),
                 force: bool = False, progress: Callable[[str], None] | None = stderr_progress) -> dict:
     """Run the stages up to ``until`` on the scans named by ``inputs`` into ``out_dir`` (module docstring).
 
@@ -175,6 +189,7 @@ def reconstruct(inputs, out_dir, *, until: str = "lights", params: ReconParams =
     ``OUT/recon/summary.json``): per stage whether it was reused, its seconds and metrics; the
     scene path when one was written.
     """
+    until = STAGES[-1] if until is None else until
     if until not in STAGES:
         raise ReconError(f"--until must be one of {', '.join(STAGES)}, got {until!r}")
     say = progress or (lambda _line: None)
@@ -189,7 +204,7 @@ def reconstruct(inputs, out_dir, *, until: str = "lights", params: ReconParams =
     input_key = _key([(s.name, s.key) for s in scans])
     with open(out / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        for d in (out, out / CACHE, out / PLOTS, out / "meshes"):
+        for d in (out, out / CACHE, out / PLOTS, out / "meshes", out / "textures"):
             remove_stale_temporaries(d)
         cache = _Cache(out / CACHE, force)
 
@@ -215,7 +230,7 @@ def reconstruct(inputs, out_dir, *, until: str = "lights", params: ReconParams =
         plots.plot_similarity(align, out / PLOTS / "similarity.png")
 
         frame = None
-        if until in ("frame", "lights"):
+        if STAGES.index(until) >= STAGES.index("frame"):
             t0 = time.perf_counter()
             k_frame = _key("frame", RECON_VERSION, dataclasses.asdict(params.frame), params.merged_sample_m, k_align)
             cached = cache.get("frame", k_frame)
@@ -238,7 +253,7 @@ def reconstruct(inputs, out_dir, *, until: str = "lights", params: ReconParams =
                   comment=f"quake reconstruct: merged cloud, {'room' if frame is not None else 'alignment'} frame")
 
         lights = None
-        if until == "lights":
+        if STAGES.index(until) >= STAGES.index("lights"):
             t0 = time.perf_counter()
             k_lights = _key("lights", RECON_VERSION, dataclasses.asdict(params.lights), k_frame, k_align)
             cached = cache.get("lights", k_lights)
@@ -253,8 +268,30 @@ def reconstruct(inputs, out_dir, *, until: str = "lights", params: ReconParams =
             summary["stages"]["lights"] = {"reused": cached is not None,
                                            "seconds": round(time.perf_counter() - t0, 3), "metrics": lights.metrics}
 
+        stage_metrics: dict = {}
+        shell = None
+        if frame is not None and STAGES.index(until) >= STAGES.index("shell"):
+            t0 = time.perf_counter()
+            k_shell = _key("shell", RECON_VERSION, dataclasses.asdict(params.shell), k_frame, k_align)
+            cached = cache.get("shell", k_shell)
+            if cached is not None and all((out / cached[k]).exists() for k in ("mesh", "texture")):
+                shell = cached
+                say(f"shell: unchanged, reusing {out / cached['texture']}")
+            else:
+                poses = [frame.room_from_aligned @ W for W in align.poses]
+                st = texture_shell(scans, poses, frame.polygon, frame.height, params.shell, progress=say)
+                shell = {"mesh": f"meshes/room_shell_{k_shell[:12]}.ply",
+                         "texture": f"textures/room_shell_{k_shell[:12]}.png", "metrics": st.metrics}
+                write_mesh(out, shell["mesh"], np.round(st.vertices, 6), st.faces, uv=st.uv)
+                write_texture_png(st, out / shell["texture"])
+                plot_shell(st, out / PLOTS / "shell.png")
+                cache.put("shell", k_shell, shell)
+            stage_metrics["shell"] = shell["metrics"]
+            summary["stages"]["shell"] = {"reused": cached is not None and shell is cached,
+                                          "seconds": round(time.perf_counter() - t0, 3), "metrics": shell["metrics"]}
         if frame is not None:
-            scene = _write_scene(out, scans, align, frame, lights, params, scan_inputs)
+            scene = _write_scene(out, scans, align, frame, lights, shell or _untextured_shell(out, frame), params,
+                                 scan_inputs, stage_metrics)
             summary["scene"] = str(scene)
             say(f"scene: {scene} ({len(frame.polygon)}-vertex frame, "
                 f"{0 if lights is None else len(lights.lights)} lights, {len(scans)} scan spots)")

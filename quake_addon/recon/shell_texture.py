@@ -19,8 +19,8 @@ mesh's area (in texels) and grows by ``grow`` until every box fits; the square i
 [0, 1]².  A texel is exactly ``texel_m`` square on every chart.  If the square would exceed
 ``max_size`` texels the texel grows until it fits (``ShellTexture.texel_m`` is the size used).
 ``uv_method="xatlas"``: the xatlas library (charts by its own cost function, packed at
-``1 / texel_m`` texels per metre with ``margin_px`` padding).  :func:`atlas_metrics` measures
-either (texel stretch, wasted area, seams); ``docs/reconstruction.md`` has the comparison.
+``1 / texel_m`` texels per metre with ``margin_px`` padding, charts turned with
+``rotate_charts``).  :func:`atlas_metrics` measures either (texel stretch, wasted area, seams).
 
 UV convention: bottom-left origin (the scene model's); texture row 0 is v = 1.  Texel (row r,
 column c) has its centre at u = (c + ½) / W, v = 1 − (r + ½) / H.
@@ -30,31 +30,38 @@ Colour (:func:`texture_shell`)
 Every texel whose centre lies in a face gets its 3-D point on the shell and the face's normal
 (into the room).  Each scan with a panorama looks at every texel (:func:`scan_view`):
 
-* *coverage*: the panorama's ``coverage`` (not the polar caps) and the texel facing the camera at
-  more than ``min_cos`` (cosine of the incidence angle);
+* *coverage*: the panorama's ``coverage`` (not the polar caps) shrunk by ``coverage_erode_px``
+  pixels (a bilinear lookup at its edge would blend in the black cap: dark rings on the floor), and
+  the texel facing the camera at more than ``min_cos`` (cosine of the incidence angle);
 * *resolution* (Eq. 3.15 generalised, :func:`view_resolution`): metres of surface per panorama
   pixel, ``‖s − p‖ / cos θ · π / H`` (θ the incidence angle; on the ceiling this is Eq. 3.15);
 * *laser test* (Fig. 3.42): α, the distance the scan's own laser measured along the ray (a
   distance image of its cloud from the panorama centre, ``depth_height`` rows, holes of up to
   ``depth_fill_px`` pixels filled, and with ``extend_down`` the LRF's blind cone below the scanner,
-  which the camera sees, continued by the horizontal plane of each column's lowest measurement), against β = ‖s − p‖, the distance to the shell point.  The view is
-  *blocked* when α < β − tol (something stands in front of the shell there), tol =
-  ``visibility_tol_m`` plus the depth span of one distance-image pixel (β · π / ``depth_height``
-  · tan θ); a surface *behind* the shell (α > β + tol: a window pane, a recess, a door opening) or no
-  return is not blocked — the camera sees what the boundary looks like there.
+  which the camera sees, continued by the horizontal plane of each column's lowest measurement),
+  against β = ‖s − p‖, the distance to the shell point.  The view is *blocked* when α < β − tol
+  (something stands in front of the shell there), tol = ``visibility_tol_m`` plus the depth span of
+  one distance-image pixel (β · π / ``depth_height`` · tan θ); a surface *behind* the shell
+  (α > β + tol: a window pane, a recess, a door opening) or no return is not blocked — the camera
+  sees what the boundary looks like there.
 
 Every texel takes the view with the best resolution among the scans that cover it and are not
 blocked (a saturated sample counting ``saturated_penalty`` times worse); a texel that every
 covering scan sees blocked takes the best covering view and is *invalid* (behind furniture from
-everywhere); a texel no scan covers is *unseen*.  Exposures differ between scans: each scan's
-panorama is divided by a gain (:func:`exposure_gains`, the least-squares agreement of the median
-log ratios on the texels two scans both see unblocked, unsaturated and at the shell, per colour
-channel with ``per_channel_gains``), the gains normalised to a geometric mean of 1 (the
-panoramas' own exposure is kept).  The linear composite is encoded as 8-bit sRGB.
+everywhere); a texel no scan covers is *unseen*.  With ``overhang`` a floor texel is invalid as well
+where the laser measured something above it (:func:`overhang_mask`: the floor under a desk top,
+a bed, a chair seat, which the cameras may see between the legs, but dark in the furniture's
+shadow — a shadow that would stay behind when the furniture moves).  With ``equalise_exposure``
+each scan's panorama is divided by a gain (:func:`exposure_gains`: the least-squares agreement of
+the median log ratios on the texels two scans both see unblocked, unsaturated and at the shell,
+pairs sharing fewer than ``gain_min_common`` texels left out, every ``gain_subsample``-th texel
+used; per colour channel with ``per_channel_gains``, else on the luminance), the gains normalised
+to a geometric mean of 1 (the panoramas' own exposure is kept).  The linear composite is encoded
+as 8-bit sRGB.
 
 Then :func:`~.floor_inpainting.refine_and_inpaint` (``params.inpaint``): on the floor chart(s)
-(and the walls with ``inpaint.walls``) the invalid texels are refined by GrabCut, dilated and
-filled by Telea inpainting; unseen texels are inpainted on every chart.  Finally texels outside
+and, with ``inpaint.walls`` (default), the walls, the invalid texels are refined by GrabCut,
+dilated and filled by Telea inpainting; unseen texels are inpainted on every chart.  Finally texels outside
 the faces but within ``margin_px`` of a chart take the nearest texel's colour (no dark seams
 under bilinear filtering and mip-mapping).
 
@@ -62,9 +69,13 @@ Parameters (:class:`ShellTextureParams`, defaults in brackets):
 
 - atlas: ``uv_method`` ["planar"], ``texel_m`` [0.01], ``max_size`` [8192], ``margin_px`` [4],
   ``coplanar_deg`` [0.5], ``rotate_charts`` [True], ``grow`` [1.01];
-- views: ``min_cos`` [0.05], ``visibility_tol_m`` [0.05], ``depth_height`` [720],
-  ``depth_fill_px`` [4], ``extend_down`` [True], ``saturated_penalty`` [4];
-- exposure: ``per_channel_gains`` [True], ``gain_min_common`` [500], ``gain_subsample`` [3];
+- views: ``min_cos`` [0.05], ``coverage_erode_px`` [2], ``visibility_tol_m`` [0.05],
+  ``depth_height`` [720] (the LRF's 0.25° step), ``depth_fill_px`` [4], ``extend_down`` [True],
+  ``saturated_penalty`` [4];
+- exposure: ``equalise_exposure`` [True], ``per_channel_gains`` [True], ``gain_min_common`` [500],
+  ``gain_subsample`` [3];
+- floor under furniture: ``overhang`` [True], ``overhang_min_m`` [0.05], ``overhang_ceiling_m``
+  [0.3], ``overhang_cell_m`` [0.02], ``overhang_close_m`` [0.04];
 - ``inpaint``: :class:`~.floor_inpainting.InpaintParams`.
 
 Coordinates: the room frame (Z up, floor z = 0).  Truth-blind: reads the scans (clouds in their
@@ -83,7 +94,8 @@ from ..geometry import apply_transform, invert_transform
 from .floor_inpainting import InpaintParams, refine_and_inpaint
 
 __all__ = ["ShellTextureParams", "Atlas", "ShellTexture", "planar_charts", "make_atlas", "atlas_metrics",
-           "rasterise_atlas", "view_resolution", "exposure_gains", "scan_view", "overhang_mask", "texture_shell", "plot_shell",
+           "rasterise_atlas", "view_resolution", "exposure_gains", "scan_view", "overhang_mask", "texture_shell",
+           "plot_shell",
            "write_texture_png", "LUMA"]
 
 LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
@@ -106,6 +118,7 @@ class ShellTextureParams:
     depth_fill_px: int = 4
     extend_down: bool = True
     saturated_penalty: float = 4.0
+    equalise_exposure: bool = True
     per_channel_gains: bool = True
     gain_min_common: int = 500
     gain_subsample: int = 3
@@ -608,7 +621,8 @@ def overhang_mask(clouds_room: Sequence, polygon, height: float, xy, params: She
     occ = (counts >= 2).reshape(ny, nx).astype(np.uint8)
     r = int(round(params.overhang_close_m / cell))
     if r > 0:
-        occ = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        occ = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, disk)
     q = np.asarray(xy, np.float64)
     i = np.clip(np.floor((q[:, 0] - lo[0]) / cell).astype(np.int64), 0, nx - 1)
     j = np.clip(np.floor((q[:, 1] - lo[1]) / cell).astype(np.int64), 0, ny - 1)
@@ -625,7 +639,8 @@ class ShellTexture:
     (H, W, 3) uint8 sRGB, final; ``texture_raw``: before inpainting.  Per texel (H, W): ``part``
     (−1: no face), ``chart``, ``source`` (index into ``scan_names`` of the scan its colour comes
     from, −1: none), ``alpha_beta`` (α − β of that view, m; NaN without laser distance),
-    ``invalid_laser`` (blocked in every covering view, or unseen), ``unseen`` (no scan covers it),
+    ``invalid_laser`` (blocked in every covering view, unseen, or on the floor under an overhang:
+    the mask before GrabCut), ``unseen`` (no scan covers it),
     ``invalid_grabcut`` (the laser mask refined by GrabCut, on the inpainted charts),
     ``inpainted`` (what was filled: refined, dilated, plus unseen).  ``points`` (N, 3) and
     ``rows`` / ``cols``: the 3-D point of every texel inside a face.  ``texel_m``: the texel size
@@ -755,7 +770,7 @@ def texture_shell(scans: Sequence, room_from_base: Sequence, polygon, height: fl
     # exposure equalisation: per channel (or luminance), geometric mean 1
     n_s = len(used)
     gains = np.ones((max(n_s, 0), 3))
-    if n_s > 1:
+    if n_s > 1 and params.equalise_exposure:
         if params.per_channel_gains:
             for ch in range(3):
                 gains[:, ch] = exposure_gains([x[:, ch] for x in samp], good, min_common=params.gain_min_common,
@@ -860,7 +875,8 @@ def _part_box(shell: ShellTexture, part: int):
 
 def plot_shell(shell: ShellTexture, path) -> None:
     """PNG for people: the texture atlas; the floor before and after inpainting; the floor's masks
-    (laser-invalid, after GrabCut, inpainted); the source scan of every texel and α − β."""
+    (valid, laser-invalid, GrabCut's changes, dilation and unseen); |α − β| of the chosen view
+    (Fig. 3.43); the scan every texel's colour comes from."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -868,41 +884,50 @@ def plot_shell(shell: ShellTexture, path) -> None:
 
     from ..atomic import atomic_path
 
-    fig = plt.figure(figsize=(16, 10))
-    gs = fig.add_gridspec(2, 4)
+    fig = plt.figure(figsize=(20, 10))
+    gs = fig.add_gridspec(2, 5)
     ax = fig.add_subplot(gs[:, 0:2])
     ax.imshow(shell.texture, interpolation="nearest")
     m = shell.metrics
     ax.set_title(f"atlas ({m.get('uv_method')}) {shell.texture.shape[1]} x {shell.texture.shape[0]}, "
-                 f"{1000 * shell.texel_m:.0f} mm texels, {100 * m.get('invalid_fraction', 0):.1f} % invalid")
+                 f"{1000 * shell.texel_m:.0f} mm texels, {100 * m.get('invalid_fraction', 0):.1f} % invalid, "
+                 f"{100 * m.get('inpainted_fraction', 0):.1f} % inpainted")
     ax.axis("off")
+    axes = [fig.add_subplot(gs[r, c]) for r in (0, 1) for c in (2, 3, 4)]
     box = _part_box(shell, shell.floor_part)
-    axes = [fig.add_subplot(gs[0, 2]), fig.add_subplot(gs[0, 3]), fig.add_subplot(gs[1, 2]), fig.add_subplot(gs[1, 3])]
     if box is not None:
         dom = shell.part[box] == shell.floor_part
         axes[0].imshow(shell.texture_raw[box], interpolation="nearest")
-        axes[0].set_title("floor: composite")
+        axes[0].set_title("floor: composite of the panoramas")
         axes[1].imshow(shell.texture[box], interpolation="nearest")
         axes[1].set_title("floor: inpainted")
-        code = np.zeros(dom.shape, np.int64)               # 0 outside, 1 valid, 2 laser only, 3 GrabCut only,
-        code[dom] = 1                                      # 4 both, 5 dilation / unseen
+        code = np.zeros(dom.shape, np.int64)
+        code[dom] = 1
         lz, gc, fi = shell.invalid_laser[box] & dom, shell.invalid_grabcut[box] & dom, shell.inpainted[box] & dom
         code[fi] = 5
         code[lz & ~gc] = 2
         code[gc & ~lz] = 3
         code[lz & gc] = 4
         cmap = ListedColormap(["white", "tab:green", "tab:orange", "tab:blue", "tab:red", "gold"])
-        axes[2].imshow(code, cmap=cmap, vmin=0, vmax=5, interpolation="nearest")
-        axes[2].set_title("floor mask: green valid, red laser+GrabCut,\norange laser only, blue GrabCut only, "
-                          "gold dilation/unseen", fontsize=8)
-        ab = np.abs(shell.alpha_beta[box])
-        ab = np.where(dom, ab, np.nan)
-        im = axes[3].imshow(np.minimum(ab, 0.5), cmap="magma", vmin=0, vmax=0.5, interpolation="nearest")
-        fig.colorbar(im, ax=axes[3], fraction=0.03, label="|α − β| of the chosen view (m)")
-        axes[3].set_title("floor: |α − β| (Fig. 3.43)")
+        axes[3].imshow(code, cmap=cmap, vmin=-0.5, vmax=5.5, interpolation="nearest")
+        axes[3].set_title("mask: green valid, red invalid (laser and GrabCut),\norange laser only, blue GrabCut only, "
+                          "gold dilation / unseen / islands", fontsize=8)
+        ab = np.where(dom, np.abs(shell.alpha_beta[box]), np.nan)
+        im = axes[4].imshow(np.minimum(ab, 0.5), cmap="magma", vmin=0, vmax=0.5, interpolation="nearest")
+        fig.colorbar(im, ax=axes[4], fraction=0.03, label="m")
+        axes[4].set_title("floor: |α − β| of the chosen view (Fig. 3.43)")
+        n = max(len(shell.scan_names), 1)
+        src = np.where(dom, shell.source[box], -1).astype(float)
+        src[src < 0] = np.nan
+        im = axes[2].imshow(src, cmap="tab20" if n > 10 else "tab10", vmin=-0.5, vmax=(20 if n > 10 else 10) - 0.5,
+                            interpolation="nearest")
+        axes[2].set_title("floor: source scan of each texel")
+    lines = [f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}" for k, v in m.items()
+             if not k.startswith(("gain_", "texels_from_"))]
+    axes[5].text(0, 1, "\n".join(lines[:30]), va="top", family="monospace", fontsize=7)
     for a in axes:
         a.axis("off")
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100)
+        fig.savefig(tmp, dpi=90)
     plt.close(fig)

@@ -2,65 +2,107 @@
 
 The patches of all scans (3.3.5), in the room frame after alignment, are grouped into clusters
 such that every cluster is physically stable and distant patches stay apart; the stable clusters
-are the interior objects.
+are the interior objects (:func:`link_patches`).
 
-**IsStable(cluster)**: the cluster's centre of mass falls inside its support polygon (the zero
-moment point criterion of a static body).
+**IsStable(cluster)** (:func:`is_stable`): the cluster's centre of mass lies over its support
+polygon, up to ``com_tolerance_m``, and it is not a sheet.
 
-- *Centre of mass*: the mean of the centres of the ``voxel_m`` (2 cm) voxels its points occupy,
-  each voxel once even when several scans saw it.  This weighs the visible surface by area (the
-  thesis averages the points, which weighs a surface near a scanner, where points are dense, many
-  times more than a distant one, and counts a surface twice where two scans overlap).
-- *Support polygon*: the 2-D convex hull of the cluster's points near the floor (z ≤
-  ``floor_gap_m`` + ``floor_tol_m``: patch extraction removed everything within ``floor_gap_m`` of
-  the floor, so "near" starts there) together with its points that rest on a *support surface of
-  another stable cluster*.  Support surfaces are the upward-facing horizontal surfaces found by
-  patch extraction (:func:`~.patch_extraction.horizontal_surfaces`: desk tops, shelf boards, box
-  lids; not merely the highest points, so a box inside a bookshelf rests on the board under it);
-  a point rests on one when it lies between ``surface_below_m`` below and ``surface_above_m``
-  above it and at least ``surface_margin_m`` inside its outline (the same rule by which patch
-  extraction cut resting objects from their support).  This is the extension the thesis needs for
-  a box on a desk: the desk must be stable first, so stability is a fixed point, found by
-  propagation from the floor up (a cluster becomes stable as soon as what it needs is).
-  A hull of fewer than three points or of no area supports nothing.
+- *Centre of mass* (:func:`centre_of_mass`): the mean of the centres of the ``voxel_m`` (2 cm)
+  voxels its points occupy, each voxel once even when several scans saw it: the visible surface
+  weighted by area.  The thesis averages the points, which weighs a surface near a scanner (dense)
+  many times more than a distant one and counts twice what two scans both saw.
+- *Support polygon* (:func:`support_polygon`): the 2-D convex hull of
+  (a) its points near the floor: z ≤ ``floor_gap_m`` + ``floor_tol_m`` (patch extraction removed
+  everything within ``floor_gap_m`` of the floor, so "near" starts there);
+  (b) its points resting on a *support surface* of another stable cluster: the upward-facing
+  horizontal surfaces patch extraction found (:func:`~.patch_extraction.horizontal_surfaces`:
+  desk tops, shelf boards, box lids — a robust "top": not the highest points of the cluster, so a
+  box in a bookshelf rests on the board under it).  A point rests on a surface when it lies at
+  most ``surface_below_m`` below it and ``surface_margin_m`` inside its outline; only points up to
+  ``surface_above_m`` above it are contacts, and only if at least ``min_contact_points`` points,
+  and ``min_rise_ratio`` times as many as there are contacts, rise higher (else the "resting"
+  points are the surface itself, seen again from another scan: a desk top that one spot saw on
+  its own does not rest on the desk top);
+  (c) *edge support*, for surfaces that no scan sees from above (a shelf board above the
+  scanner): a cluster whose bottom (1st percentile of z) is above ``floor_gap_m`` +
+  ``floor_tol_m``, not lower than ``unseen_band_m`` below its scanner, whose centre of mass is
+  inside the plan footprint of another stable cluster, and which stands at the height of at least
+  ``min_top_points`` *top points* of it (points with nothing of their own cluster within
+  ``top_clear_m`` above them in their ``top_cell_m`` column: the upper edge of a board, the top of
+  a cabinet) within ``edge_reach_m`` of its own outline — from ``edge_below_m`` below to
+  ``edge_above_m`` above its bottom — rests on it with its lowest ``surface_above_m``, if it
+  rises above them as in (b);
+  (d) when it has contacts of (a)-(c): its points within ``wall_contact_m`` of a wall in plan.
+  The floor between an object and the wall it stands against is never seen, and patch extraction
+  cut a band along the walls away, so a bed against two walls shows support only along its free
+  side; its footprint is taken to reach the wall.
+  Fewer than three hull points or no area support nothing.
+- ``com_tolerance_m``: the support polygon seen is only part of the real one (the far and the
+  occluded bottom edges are missing), so a box seen from one corner, whose centre of mass lies
+  near the diagonal of its visible corner triangle, is stable.
+- *Sheets* (``min_width_m``): a cluster whose plan footprint is narrower than this is one face of
+  something seen on its own (a strip of a wardrobe's front between two scan lines, a leg seen
+  edge-on), not a free-standing object: unstable, so it is linked.
+- Stability through (b) and (c) needs the cluster below to be stable first: it is a fixed point,
+  found by propagation from the floor up.
 
 **Linking** (Algorithm 1): every patch starts as its own cluster; an action links an unstable
 cluster u to another cluster c when c ∪ u is stable, at the cost MinDistance(c, u) (the smallest
 distance between their points, on the points averaged on the ``voxel_m`` grid, by k-d tree); the
 cheapest action is applied, and so on until none is left; unstable clusters are dropped.
-The near-ceiling heuristic: a patch whose top is within ``ceiling_band_m`` of the ceiling is
-near-ceiling; an action involving a near-ceiling cluster with MinDistance above ``max_link_m`` is
-rejected (so mis-estimated ceiling remnants are not glued onto furniture; unstable, they are
-dropped).  Only pairs closer than ``search_radius_m`` are considered at all (beyond the thesis,
-which lists every pair: a patch that only something farther away would stabilise is not part
-of it).
+Beyond the thesis: with ``held_parts``, each unstable side of an action must lie over the other
+one — its centre of mass within ``com_tolerance_m`` of the other's plan footprint — otherwise any
+floating piece is absorbed by the nearest large stable object, whose centre of mass hardly moves
+(an office chair's seat, whose column was not seen, by the desk beside it rather than by its own
+base below it).  A contact at height h counts only for a cluster that does not reach more than
+``edge_below_m`` below h (a desk seen from one spot does not hang on the vase that stands on the
+same desk seen from another).  Only pairs
+closer than ``search_radius_m`` are considered (the thesis lists every pair).  The near-ceiling
+heuristic: a patch whose top is within ``ceiling_band_m`` of the ceiling is near-ceiling; an
+action involving a near-ceiling cluster with MinDistance above ``max_link_m`` is rejected
+(mis-estimated ceiling remnants are not glued onto furniture; unstable, they are dropped).
 
 **Fusion** (beyond the thesis): Algorithm 1 never joins two stable clusters, yet one object seen
-from two spots often gives a stable cluster per spot (a desk with its legs from each side, a leg
-on its own), and linking alone would report it twice.  Two stable clusters are fused when their
-occupied ``fuse_voxel_m`` (3 cm) voxels overlap, either by intersection over union ≥
-``fuse_iou`` (two views of the same surfaces) or by the intersection covering at least
-``fuse_contain`` of the smaller one (a part seen on its own: a leg, the front of a shelf), the
-latter unless the smaller one rests on the larger (a vase on a desk that one scan saw joined to
-the desk top must not be swallowed by the desk).  Voxel overlap and not distance: distinct objects
-that touch (two desks pushed together, a chair at a desk) share only the voxels along the contact,
-a few percent of either, while two views of one object share the voxels of every surface both
-saw.  Fused clusters must be stable; pairs are fused in order of decreasing overlap.  Linking and
-fusion alternate until neither changes anything (a fused object can stabilise more patches).
+from several spots usually gives a stable cluster per spot (a desk with its legs from each side),
+and linking alone reports each.  Two stable clusters S (the smaller, by voxels) and L are fused,
+the pair with the highest score first, when their union is stable and one of these holds:
 
-Speed: per patch the points are averaged on the ``voxel_m`` grid once (k-d tree, voxel keys, AABB,
-the hull of its floor contacts, the hull of its contacts with every other patch's surfaces);
-MinDistance is computed once per pair whose AABBs are within ``search_radius_m`` and merged as
-the minimum when clusters merge; IsStable of a union uses the cached hulls (the hull of a union is
-the hull of the hulls' vertices) and the union of voxel keys; validity of an action is cached
-until one of its clusters or a cluster it could rest on changes.
+- *view*: they touch (MinDistance ≤ ``fuse_max_gap_m``) and at least ``fuse_near`` of S's voxels
+  lie within ``fuse_near_m`` of L's (S shows surfaces that L shows too);
+- *footprint*: they touch and at least ``fuse_footprint`` of either one's voxels lie, in plan,
+  inside the other's convex footprint (S is a part inside L's outline, or the reverse);
+- *cover*: S (within ``search_radius_m``) is at least ``fuse_cover`` covered from above by L
+  (its ``cover_cell_m`` columns, grown by one, have L's points above S's top): a leg or pedestal
+  under a desk top whose connection was not seen;
+- *same top*: they touch and have support surfaces at the same height (``surface_same_dz_m``)
+  whose outlines touch: one desk top seen in two parts.
+
+except when S rests on L (contacts of (b) or (c) on L's patches, and the floor alone does not
+hold S): then only a *view* with at least ``fuse_view`` of S near L fuses (the same books seen
+again), so a vase on a desk, which some scan saw joined to the desk top, is not swallowed by the
+desk.  Voxel overlap, not distance: distinct objects that touch (a chair at a desk, a box beside a
+bed) share only their contact line.  Linking and fusion alternate until neither changes anything.
+
+Speed: per patch, once: the points averaged on the ``voxel_m`` grid (k-d tree, voxel keys,
+AABB), the hulls of its floor and wall contacts and of its plan footprint, its top points, its
+contacts with every other patch.  MinDistance is computed once per pair whose AABBs are within
+``search_radius_m`` and kept as the minimum when clusters merge.  IsStable of a union uses the
+cached hulls (the hull of a union is the hull of the hulls' vertices) and the union of voxel keys;
+the validity of an action is cached until one of its clusters, or a cluster it could rest on,
+changes; the cheapest valid action is found by walking the candidates in order of cost; fusion
+statistics are cached per pair of cluster versions.
 
 Parameters (:class:`LinkParams`): ``voxel_m`` = 0.02, ``floor_gap_m`` = 0.03 (must equal
-``PatchParams.floor_boundary_m``, or its ``boundary_m`` when that is None), ``floor_tol_m`` = 0.03,
-``surface_below_m`` = 0.01, ``surface_above_m`` = 0.04, ``surface_margin_m`` = 0.02,
-``search_radius_m`` = 0.3, ``ceiling_band_m`` = 0.4, ``max_link_m`` = 0.05, ``fuse_voxel_m`` = 0.03,
-``fuse_iou`` = 0.25, ``fuse_contain`` = 0.5, ``fuse_max_gap_m`` = 0.03 (clusters farther apart are
-never fused), ``min_contact_points`` = 3.
+``PatchParams.floor_boundary_m``), ``floor_tol_m`` = 0.05, ``com_tolerance_m`` = 0.10,
+``surface_below_m`` = 0.01, ``surface_above_m`` = 0.04, ``surface_margin_m`` = 0.02
+(= ``PatchParams.rest_margin_m``), ``wall_contact_m`` = 0.10, ``min_contact_points`` = 3,
+``min_rise_ratio`` = 0.5, ``min_width_m`` = 0.03, ``top_cell_m`` = 0.03, ``top_clear_m`` = 0.05,
+``edge_below_m`` = 0.03, ``edge_above_m`` = 0.02, ``edge_reach_m`` = 0.15, ``min_top_points`` = 5,
+``unseen_band_m`` = 0.2, ``edge_support`` = True, ``held_parts`` = True, ``search_radius_m`` = 0.3,
+``ceiling_band_m`` = 0.4,
+``max_link_m`` = 0.05, ``fuse_max_gap_m`` = 0.03, ``fuse_near_m`` = 0.03, ``fuse_near`` = 0.3,
+``fuse_footprint`` = 0.6, ``fuse_view`` = 0.8, ``fuse_cover`` = 0.8, ``cover_cell_m`` = 0.05,
+``surface_same_dz_m`` = 0.02, ``fuse`` = True.  :meth:`LinkParams.thesis` is Algorithm 1 as printed.
 """
 from __future__ import annotations
 
@@ -70,7 +112,8 @@ from typing import Sequence
 
 import numpy as np
 
-from ..geometry import convex_hull_2d, points_in_polygon, polygon_area, signed_distance_to_polygon
+from ..geometry import (convex_hull_2d, distance_to_edges, distance_to_polygon, points_in_polygon, polygon_area,
+                        polygon_min_width, signed_distance_to_polygon)
 from .patch_extraction import Patch, Surface
 
 __all__ = ["LinkParams", "LinkedObject", "LinkResult", "centre_of_mass", "support_polygon", "is_stable",
@@ -85,27 +128,61 @@ class LinkParams:
 
     voxel_m: float = 0.02
     floor_gap_m: float = 0.03
-    floor_tol_m: float = 0.03
+    floor_tol_m: float = 0.05
+    com_tolerance_m: float = 0.10
     surface_below_m: float = 0.01
     surface_above_m: float = 0.04
     surface_margin_m: float = 0.02
+    wall_contact_m: float = 0.10
+    min_contact_points: int = 3
+    min_rise_ratio: float = 0.5
+    min_width_m: float = 0.03
+    top_cell_m: float = 0.03
+    top_clear_m: float = 0.05
+    edge_below_m: float = 0.03
+    edge_above_m: float = 0.02
+    edge_reach_m: float = 0.15
+    min_top_points: int = 5
+    unseen_band_m: float = 0.2
+    edge_support: bool = True
+    held_parts: bool = True
     search_radius_m: float = 0.3
     ceiling_band_m: float = 0.4
     max_link_m: float = 0.05
-    fuse_voxel_m: float = 0.03
-    fuse_iou: float = 0.25
-    fuse_contain: float = 0.5
     fuse_max_gap_m: float = 0.03
-    min_contact_points: int = 3
+    fuse_near_m: float = 0.03
+    fuse_near: float = 0.3
+    fuse_footprint: float = 0.6
+    fuse_view: float = 0.8
+    fuse_cover: float = 0.8
+    cover_cell_m: float = 0.05
+    surface_same_dz_m: float = 0.02
+    fuse: bool = True
+
+    @classmethod
+    def thesis(cls, floor_gap_m: float = 0.15) -> "LinkParams":
+        """Algorithm 1 as printed (support polygons from the floor and from seen support surfaces
+        only, exact centre-of-mass test, no sheets rule, no held parts, no fusion), for
+        comparison; ``floor_gap_m``: patch extraction's floor distance (the thesis' 15 cm)."""
+        return cls(floor_gap_m=floor_gap_m, com_tolerance_m=0.0, wall_contact_m=-1.0, min_width_m=0.0,
+                   edge_support=False, held_parts=False, fuse=False)
+
+    @classmethod
+    def for_patches(cls, patch_params, **changes) -> "LinkParams":
+        """These parameters with the floor gap and the resting margin of patch extraction's
+        ``patch_params`` (:class:`~.patch_extraction.PatchParams`), then ``changes``."""
+        gap = patch_params.boundary_m if patch_params.floor_boundary_m is None else patch_params.floor_boundary_m
+        return dataclasses.replace(cls(floor_gap_m=float(gap), surface_margin_m=float(patch_params.rest_margin_m)),
+                                   **changes)
 
 
 @dataclasses.dataclass
 class LinkedObject:
     """A stable cluster of patches: an interior object (room frame).
 
-    ``support``: ``"floor"`` or the id of the object it rests on (the one carrying most of its
-    contact points when the floor alone does not hold it); ``supports``: every object whose
-    surfaces are part of its support polygon; ``support_height``: the height it stands at (0 for
+    ``support``: ``"floor"`` or the id of the object it rests on (the one under most of its
+    contact points, when the floor alone does not hold it); ``supports``: everything whose
+    contacts are part of its support polygon; ``support_height``: the height it stands at (0 on
     the floor, else the supporting surface's); ``surfaces``: its own support surfaces."""
 
     id: str
@@ -149,18 +226,40 @@ def _voxel_means(points: np.ndarray, s: float) -> np.ndarray:
     return np.stack([np.bincount(inv, weights=points[:, c]) for c in range(3)], axis=1) / cnt[:, None]
 
 
+_EMPTY = np.zeros((0, 2))
+_CELL_STRIDE = 1 << 32
+
+
+def _cell_keys(xy: np.ndarray, s: float) -> np.ndarray:
+    ij = np.floor(np.asarray(xy, dtype=np.float64) / s).astype(np.int64) + (1 << 30)
+    return ij[:, 0] * _CELL_STRIDE + ij[:, 1]
+
+
 def _hull(xy) -> np.ndarray:
+    """Convex hull (CCW) of 2-D points rounded to 5 mm (bounded work; the hull of a union is the
+    hull of the parts' hulls, so the rounding is the same however the points are grouped)."""
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     if len(xy) == 0:
-        return xy
-    return convex_hull_2d(np.unique(np.round(xy, 4), axis=0))
+        return _EMPTY
+    g = np.unique(np.round(xy / 0.005).astype(np.int64), axis=0)
+    if len(g) > 64:
+        # every hull vertex is the lowest or highest point of its column: keep only those
+        first = np.ones(len(g), dtype=bool)
+        first[1:] = g[1:, 0] != g[:-1, 0]
+        last = np.ones(len(g), dtype=bool)
+        last[:-1] = first[1:]
+        g = g[first | last]
+    return convex_hull_2d(g * 0.005)
 
 
-def _com_inside(com_xy: np.ndarray, support_xy: np.ndarray) -> tuple[bool, np.ndarray]:
+def _com_inside(com: np.ndarray, support_xy: np.ndarray, tol: float, footprint=None,
+                min_width: float = 0.0) -> tuple[bool, np.ndarray]:
     hull = _hull(support_xy)
     if len(hull) < 3 or polygon_area(hull) <= 1e-8:
         return False, hull
-    return bool(points_in_polygon(np.asarray(com_xy, float)[None, :2], hull)[0]), hull
+    if footprint is not None and polygon_min_width(footprint) < min_width:
+        return False, hull
+    return bool(signed_distance_to_polygon(np.asarray(com, float)[None, :2], hull)[0] <= tol), hull
 
 
 def centre_of_mass(points, voxel_m: float = 0.02) -> np.ndarray:
@@ -172,73 +271,154 @@ def _floor_contacts(points: np.ndarray, params: LinkParams) -> np.ndarray:
     return points[points[:, 2] <= params.floor_gap_m + params.floor_tol_m, :2]
 
 
+def _wall_contacts(points: np.ndarray, polygon, params: LinkParams) -> np.ndarray:
+    if polygon is None:
+        return _EMPTY
+    xy = points[:, :2]
+    return xy[distance_to_edges(xy, polygon) <= params.wall_contact_m]
+
+
 def _surface_contacts(points: np.ndarray, s: Surface, params: LinkParams) -> np.ndarray:
+    """XY of the points resting on ``s``: in its height band, ``surface_margin_m`` inside its
+    outline, and only if at least ``min_contact_points`` points there, and ``min_rise_ratio`` times
+    as many as in the band, rise above the band (else these points are mostly the surface itself,
+    seen again from another scan)."""
     z = points[:, 2]
-    band = np.flatnonzero((z >= s.height - params.surface_below_m) & (z <= s.height + params.surface_above_m))
-    if len(band) == 0:
-        return np.zeros((0, 2))
-    xy = points[band, :2]
-    lo, hi = s.polygon.min(axis=0), s.polygon.max(axis=0)
-    xy = xy[np.all((xy > lo) & (xy < hi), axis=1)]
-    if len(xy) == 0:
-        return xy
-    return xy[signed_distance_to_polygon(xy, s.polygon) < -params.surface_margin_m]
+    lo, hi = s.polygon.min(axis=0) + params.surface_margin_m, s.polygon.max(axis=0) - params.surface_margin_m
+    idx = np.flatnonzero((z >= s.height - params.surface_below_m) & np.all(points[:, :2] > lo, axis=1) &
+                         np.all(points[:, :2] < hi, axis=1))
+    if len(idx) < params.min_contact_points:
+        return _EMPTY
+    idx = idx[signed_distance_to_polygon(points[idx, :2], s.polygon) < -params.surface_margin_m]
+    above = z[idx] > s.height + params.surface_above_m
+    n_above = int(np.count_nonzero(above))
+    if n_above < params.min_contact_points or n_above < params.min_rise_ratio * (len(idx) - n_above):
+        return _EMPTY
+    return points[idx[~above], :2]
 
 
-def support_polygon(points, surfaces: Sequence[Surface] = (), params: LinkParams = LinkParams()) -> np.ndarray:
-    """The support polygon (CCW hull, (K, 2)) of an object's points: its points near the floor and
-    those resting on any of ``surfaces`` (the support surfaces of the objects below it)."""
+def _top_points(points: np.ndarray, params: LinkParams) -> np.ndarray:
+    """The points with nothing of their own object within ``top_clear_m`` above them in their
+    ``top_cell_m`` column: the top of a desk, the upper edge of a shelf board seen from below."""
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) == 0:
+        return pts.reshape(0, 3)
+    cell = np.floor(pts[:, :2] / params.top_cell_m).astype(np.int64)
+    order = np.lexsort((pts[:, 2], cell[:, 1], cell[:, 0]))
+    c, z = cell[order], pts[order, 2]
+    same_next = np.zeros(len(order), dtype=bool)
+    same_next[:-1] = np.all(c[1:] == c[:-1], axis=1)
+    gap = np.full(len(order), np.inf)
+    gap[:-1] = np.where(same_next[:-1], z[1:] - z[:-1], np.inf)
+    return pts[order[gap > params.top_clear_m]]
+
+
+def _edge_contacts(points: np.ndarray, com: np.ndarray, tops: np.ndarray, footprint: np.ndarray,
+                   params: LinkParams) -> tuple[np.ndarray, float]:
+    """XY of an object's bottom and its height when it stands at the height of ``tops`` (the top
+    points of another object whose plan ``footprint`` holds its centre of mass) within
+    ``edge_reach_m`` of its own plan outline — a support surface seen edge-on or from below (a vase
+    on a shelf board above the scanner).  Empty when it does not, or when it does not rise above
+    that height (the same top seen again)."""
+    pts = np.asarray(points, dtype=np.float64)
+    z0 = float(np.percentile(pts[:, 2], 1))
+    if z0 <= params.floor_gap_m + params.floor_tol_m or len(tops) < params.min_top_points or len(footprint) < 3:
+        return _EMPTY, z0
+    if signed_distance_to_polygon(np.asarray(com, float)[None, :2], footprint)[0] > 0:
+        return _EMPTY, z0
+    t = tops[(tops[:, 2] >= z0 - params.edge_below_m) & (tops[:, 2] <= z0 + params.edge_above_m)]
+    if len(t) < params.min_top_points:
+        return _EMPTY, z0
+    own = _hull(pts[:, :2])
+    if len(own) < 3 or np.count_nonzero(signed_distance_to_polygon(t[:, :2], own) <= params.edge_reach_m) \
+            < params.min_top_points:
+        return _EMPTY, z0
+    band = pts[:, 2] <= z0 + params.surface_above_m
+    n_band = int(np.count_nonzero(band))
+    if len(pts) - n_band < max(params.min_contact_points, params.min_rise_ratio * n_band):
+        return _EMPTY, z0
+    return pts[band, :2], float(np.median(t[:, 2]))
+
+
+def support_polygon(points, supports: Sequence = (), frame_polygon=None,
+                    params: LinkParams = LinkParams()) -> np.ndarray:
+    """The support polygon (CCW hull, (K, 2)) of an object's points (module docstring): its points
+    near the floor, those resting on the support surfaces (``.surfaces``) or standing at the top
+    points of the objects ``supports`` (anything with ``.points`` and ``.surfaces``, e.g.
+    :class:`LinkedObject`) and, when it has either, its points near the walls of
+    ``frame_polygon``."""
     pts = np.asarray(points, dtype=np.float64)
     parts = [_floor_contacts(pts, params)]
-    for s in surfaces:
-        c = _surface_contacts(pts, s, params)
-        if len(c) >= params.min_contact_points:
-            parts.append(c)
+    com = centre_of_mass(pts, params.voxel_m)
+    for o in supports:
+        found = False
+        for s in o.surfaces:
+            c = _surface_contacts(pts, s, params)
+            if len(c) >= params.min_contact_points:
+                parts.append(c)
+                found = True
+        if not found:
+            rep = _voxel_means(np.asarray(o.points, dtype=np.float64), params.voxel_m)
+            c, _ = _edge_contacts(pts, com, _top_points(rep, params), _hull(rep[:, :2]), params)
+            if len(c) >= params.min_contact_points:
+                parts.append(c)
+    if len(parts) > 1 or len(parts[0]) >= params.min_contact_points:
+        parts.append(_wall_contacts(pts, frame_polygon, params))
     return _hull(np.vstack(parts))
 
 
-def is_stable(points, surfaces: Sequence[Surface] = (), params: LinkParams = LinkParams()) -> bool:
-    """IsStable of Algorithm 1 for one object: its centre of mass (:func:`centre_of_mass`) inside
-    its :func:`support_polygon` (floor plus the given support surfaces of other objects)."""
+def is_stable(points, supports: Sequence = (), frame_polygon=None, params: LinkParams = LinkParams()) -> bool:
+    """IsStable of Algorithm 1 for one object: not a sheet (plan footprint at least
+    ``min_width_m`` wide) and its :func:`centre_of_mass` within ``com_tolerance_m`` of its
+    :func:`support_polygon` (floor, walls and the objects ``supports`` it may rest on)."""
     pts = np.asarray(points, dtype=np.float64)
     if len(pts) == 0:
         return False
-    hull = support_polygon(pts, surfaces, params)
-    if len(hull) < 3 or polygon_area(hull) <= 1e-8:
-        return False
-    return bool(points_in_polygon(centre_of_mass(pts, params.voxel_m)[None, :2], hull)[0])
+    return _com_inside(centre_of_mass(pts, params.voxel_m), support_polygon(pts, supports, frame_polygon, params),
+                       params.com_tolerance_m, _hull(pts[:, :2]), params.min_width_m)[0]
 
 
 # ------------------------------------------------------------------------------------ linking
+@dataclasses.dataclass
 class _Cluster:
-    __slots__ = ("id", "members", "keys", "fkeys", "com", "floor_hull", "near_ceiling", "version")
-
-    def __init__(self, cid, members, keys, fkeys, com, floor_hull, near_ceiling):
-        self.id, self.members, self.keys, self.fkeys = cid, members, keys, fkeys
-        self.com, self.floor_hull, self.near_ceiling, self.version = com, floor_hull, near_ceiling, 0
+    id: int
+    members: list
+    keys: np.ndarray
+    com: np.ndarray
+    floor_hull: np.ndarray
+    n_floor: int
+    wall_hull: np.ndarray
+    footprint: np.ndarray
+    near_ceiling: bool
+    version: int = 0
 
 
 class _Linker:
-    def __init__(self, patches: Sequence[Patch], height: float, params: LinkParams):
+    def __init__(self, patches: Sequence[Patch], frame_polygon, height: float, params: LinkParams):
         from scipy.spatial import cKDTree
-        self.p, self.params, self.patches = params, height, list(patches)
+        self.p, self.height, self.patches = params, float(height), list(patches)
+        self.polygon = None if frame_polygon is None else np.asarray(frame_polygon, dtype=np.float64)
         n = len(self.patches)
         self.rep, self.trees, self.lo, self.hi = [], [], np.zeros((n, 3)), np.zeros((n, 3))
         self.clusters: dict[int, _Cluster] = {}
         self.owner = np.arange(n)                            # patch -> cluster id
+        self._ctree: dict[int, tuple] = {}
+        self._fuse_cache: dict[tuple, tuple[float, float]] = {}
+        self.zlow = np.zeros(n)
         for i, pa in enumerate(self.patches):
             pts = np.asarray(pa.points, dtype=np.float64)
+            self.zlow[i] = float(np.percentile(pts[:, 2], 1))
             rep = _voxel_means(pts, params.voxel_m)
             self.rep.append(rep)
             self.trees.append(cKDTree(rep))
             self.lo[i], self.hi[i] = pts.min(axis=0), pts.max(axis=0)
             keys = np.unique(_keys(pts, params.voxel_m))
-            self.clusters[i] = _Cluster(i, [i], keys, np.unique(_keys(pts, params.fuse_voxel_m)),
-                                        _centres(keys, params.voxel_m).mean(axis=0),
-                                        _hull(_floor_contacts(pts, params)),
-                                        bool(self.hi[i, 2] >= height - params.ceiling_band_m))
-        # contacts: patch p rests on a surface of patch q (q != p): hull of those points
-        self.contacts: list[dict[int, np.ndarray]] = [dict() for _ in range(n)]
+            floor = _floor_contacts(pts, params)
+            self.clusters[i] = _Cluster(i, [i], keys, _centres(keys, params.voxel_m).mean(axis=0), _hull(floor),
+                                        len(floor), _hull(_wall_contacts(rep, self.polygon, params)), _hull(rep[:, :2]),
+                                        bool(self.hi[i, 2] >= self.height - params.ceiling_band_m))
+        # contacts: patch p rests on a surface of patch q (q != p): (hull, count, surface height)
+        self.contacts: list[dict[int, tuple]] = [dict() for _ in range(n)]
         self.rests_on_me: list[set[int]] = [set() for _ in range(n)]
         for q, pq in enumerate(self.patches):
             for s in pq.surfaces:
@@ -249,12 +429,38 @@ class _Linker:
                 for p in cand:
                     if p == q:
                         continue
-                    c = _surface_contacts(np.asarray(self.patches[p].points, dtype=np.float64), s, params)
+                    pp = self.patches[p]
+                    c = _surface_contacts(np.asarray(pp.points, dtype=np.float64), s, params)
                     if len(c) < params.min_contact_points:
                         continue
                     prev = self.contacts[p].get(q)
-                    self.contacts[p][q] = _hull(c if prev is None else np.vstack([prev, c]))
-                    self.rests_on_me[q].add(p)
+                    if prev is None:
+                        self.contacts[p][q] = (_hull(c), len(c), s.height, "surface")
+                    else:
+                        self.contacts[p][q] = (_hull(np.vstack([prev[0], c])), prev[1] + len(c),
+                                               s.height if len(c) > prev[1] else prev[2], "surface")
+                    self.rests_on_me[q].add(int(p))
+        # edge contacts: p stands at the height of q's top points (q's support surface not seen)
+        self.tops = [_top_points(r, params) for r in self.rep]
+        reach = params.edge_reach_m
+        for p in range(n if params.edge_support else 0):
+            z0 = self.lo[p, 2]
+            origin = self.patches[p].origin
+            if z0 <= params.floor_gap_m + params.floor_tol_m or \
+                    (origin is not None and z0 < float(origin[2]) - params.unseen_band_m):
+                continue
+            cand = np.flatnonzero((self.lo[:, 2] <= z0 + params.edge_above_m) &
+                                  (self.hi[:, 2] >= z0 - params.edge_below_m) &
+                                  np.all(self.lo[:, :2] <= self.hi[p, :2] + reach, axis=1) &
+                                  np.all(self.hi[:, :2] >= self.lo[p, :2] - reach, axis=1))
+            for q in cand:
+                if q == p or q in self.contacts[p]:
+                    continue
+                c, h = _edge_contacts(np.asarray(self.patches[p].points, dtype=np.float64),
+                                      self.clusters[p].com, self.tops[q], self.clusters[q].footprint, params)
+                if len(c) >= params.min_contact_points:
+                    self.contacts[p][int(q)] = (_hull(c), len(c), h, "edge")
+                    self.rests_on_me[int(q)].add(p)
         # MinDistance of every pair whose boxes are within the search radius
         r = params.search_radius_m
         gap = np.maximum(0.0, np.maximum(self.lo[:, None, :] - self.hi[None, :, :],
@@ -274,16 +480,27 @@ class _Linker:
         self.evaluations = 0
 
     # -- stability
-    def _support_points(self, members, exclude: set[int], floor_hull) -> list[np.ndarray]:
-        parts = [floor_hull]
-        for p in members:
-            for q, h in self.contacts[p].items():
-                o = int(self.owner[q])
-                if o in self.stable and o not in exclude:
-                    parts.append(h)
-        return parts
+    def _support(self, members, exclude: set[int], floor_hull, n_floor, wall_hull, stable=None):
+        """Support points of a cluster of ``members`` (hull vertices) and the supporting clusters.
 
-    def _partners(self, members, exclude: set[int]) -> tuple:
+        A contact at height ``zs`` counts only if the cluster does not reach more than
+        ``edge_below_m`` below it: what reaches under a surface does not rest on it (a desk seen
+        from one spot does not hang on the vase standing on the same desk seen from another)."""
+        stable = self.stable if stable is None else stable
+        parts, partners = [floor_hull], {}
+        z_low = min(self.zlow[m] for m in members)
+        for p in members:
+            for q, (h, cnt, zs, _) in self.contacts[p].items():
+                o = int(self.owner[q])
+                if o in stable and o not in exclude and z_low >= zs - self.p.edge_below_m:
+                    parts.append(h)
+                    w = partners.get(o, (0, 0.0, 0))
+                    partners[o] = (w[0] + cnt, zs if cnt > w[2] else w[1], max(cnt, w[2]))
+        if n_floor >= self.p.min_contact_points or len(parts) > 1:
+            parts.append(wall_hull)
+        return np.vstack(parts), partners
+
+    def _partners_key(self, members, exclude: set[int]) -> tuple:
         out = set()
         for p in members:
             for q in self.contacts[p]:
@@ -292,25 +509,37 @@ class _Linker:
                     out.add((o, self.clusters[o].version))
         return tuple(sorted(out))
 
+    def _stable(self, com, support, footprint):
+        return _com_inside(com, support, self.p.com_tolerance_m, footprint, self.p.min_width_m)
+
     def _cluster_stable(self, c: _Cluster) -> bool:
-        return _com_inside(c.com, np.vstack(self._support_points(c.members, {c.id}, c.floor_hull)))[0]
+        pts, _ = self._support(c.members, {c.id}, c.floor_hull, c.n_floor, c.wall_hull)
+        return self._stable(c.com, pts, c.footprint)[0]
 
     def _union(self, a: _Cluster, b: _Cluster):
         keys = np.union1d(a.keys, b.keys)
-        com = _centres(keys, self.p.voxel_m).mean(axis=0)
-        floor = _hull(np.vstack([a.floor_hull, b.floor_hull]))
-        return keys, com, floor
+        return (keys, _centres(keys, self.p.voxel_m).mean(axis=0), _hull(np.vstack([a.floor_hull, b.floor_hull])),
+                a.n_floor + b.n_floor, _hull(np.vstack([a.wall_hull, b.wall_hull])),
+                _hull(np.vstack([a.footprint, b.footprint])))
 
     def _union_stable(self, a: _Cluster, b: _Cluster) -> bool:
         members = a.members + b.members
         exclude = {a.id, b.id}
-        key = (a.id, a.version, b.id, b.version, self._partners(members, exclude))
+        key = (a.id, a.version, b.id, b.version, self._partners_key(members, exclude))
         hit = self.valid_cache.get(key)
         if hit is not None:
             return hit
         self.evaluations += 1
-        keys, com, floor = self._union(a, b)
-        ok = _com_inside(com, np.vstack(self._support_points(members, exclude, floor)))[0]
+        _, com, floor, n_floor, wall, foot = self._union(a, b)
+        pts, _ = self._support(members, exclude, floor, n_floor, wall)
+        ok, hull = self._stable(com, pts, foot)
+        if ok and self.p.held_parts:
+            # every unstable part must lie over what it is linked to: its centre of mass over the
+            # other one's plan footprint
+            for c, other in ((a, b), (b, a)):
+                if c.id not in self.stable and (len(other.footprint) < 3 or signed_distance_to_polygon(
+                        c.com[None, :2], other.footprint)[0] > self.p.com_tolerance_m):
+                    ok = False
         self.valid_cache[key] = ok
         return ok
 
@@ -329,11 +558,10 @@ class _Linker:
                         nxt.update(int(self.owner[x]) for x in self.rests_on_me[p])
             todo = sorted(nxt - self.stable)
 
-    def _merge(self, a: int, b: int, kind: str, cost: float):
-        """Cluster b into cluster a (a keeps its id)."""
+    def _merge(self, a: int, b: int, kind: str, cost: float, **extra):
+        """Cluster b into cluster a (a keeps its id; the result is stable)."""
         A, B = self.clusters[a], self.clusters.pop(b)
-        A.keys, A.com, A.floor_hull = self._union(A, B)
-        A.fkeys = np.union1d(A.fkeys, B.fkeys)
+        A.keys, A.com, A.floor_hull, A.n_floor, A.wall_hull, A.footprint = self._union(A, B)
         A.members = A.members + B.members
         A.near_ceiling = A.near_ceiling or B.near_ceiling
         A.version += 1
@@ -347,7 +575,7 @@ class _Linker:
             k = (min(a, o), max(a, o))
             self.dist[k] = min(self.dist.get(k, np.inf), d)
         self.actions.append({"kind": kind, "into": a, "from": b, "cost": round(float(cost), 5),
-                             "patches": [self.patches[i].key for i in B.members]})
+                             "patches": [self.patches[i].key for i in B.members], **extra})
         self.stable.add(a)
         seeds = set()
         for p in A.members:
@@ -367,7 +595,7 @@ class _Linker:
                     continue
                 if self._union_stable(A, B):
                     # the unstable one goes into the other (into the stable one when there is one)
-                    into, frm = (a, b) if a in self.stable else (b, a) if b in self.stable else (a, b)
+                    into, frm = (b, a) if (b in self.stable and a not in self.stable) else (a, b)
                     self._merge(into, frm, "link", d)
                     n += 1
                     done = True
@@ -375,141 +603,201 @@ class _Linker:
             if not done:
                 return n
 
-    def _rests_on(self, small: _Cluster, big: _Cluster) -> bool:
+    # -- fusion
+    def _tree(self, cid: int):
+        """(k-d tree, points, plan footprint, cover grid) of a cluster's points, each 2 cm voxel
+        once (cached per version).  The cover grid: sorted ``cover_cell_m`` column keys and the
+        highest point in each."""
+        from scipy.spatial import cKDTree
+        c = self.clusters[cid]
+        hit = self._ctree.get(cid)
+        if hit is None or hit[0] != c.version:
+            pts = np.vstack([self.rep[m] for m in c.members])
+            if len(c.members) > 1:
+                pts = _voxel_means(pts, self.p.voxel_m)        # each voxel once, however many scans saw it
+            cells = _cell_keys(pts[:, :2], self.p.cover_cell_m)
+            order = np.lexsort((pts[:, 2], cells))
+            last = np.ones(len(order), dtype=bool)
+            last[:-1] = cells[order][1:] != cells[order][:-1]
+            hit = (c.version, cKDTree(pts), pts, _hull(pts[:, :2]), (cells[order][last], pts[order][last, 2]))
+            self._ctree[cid] = hit
+        return hit[1:]
+
+    def _rests_on(self, small: _Cluster, big: _Cluster) -> set[str]:
+        """The kinds of contact (``surface``, ``edge``) by which ``small`` rests on ``big``, when the
+        floor alone does not hold it (else the empty set: two views of a bookshelf whose books rest
+        on each other's boards do not rest on each other)."""
         bigm = set(big.members)
-        return any(q in bigm for p in small.members for q in self.contacts[p])
+        kinds = {self.contacts[p][q][3] for p in small.members for q in self.contacts[p] if q in bigm}
+        if not kinds:
+            return kinds
+        pts, _ = self._support(small.members, {small.id}, small.floor_hull, small.n_floor, small.wall_hull,
+                               stable=set())
+        return set() if self._stable(small.com, pts, small.footprint)[0] else kinds
+
+    def _fuse_stats(self, S: _Cluster, L: _Cluster, touching: bool) -> tuple[float, float, float]:
+        """(near, footprint, cover) of the smaller S against L (module docstring), cached; near and
+        footprint only for touching clusters."""
+        ck = (S.id, S.version, L.id, L.version)
+        hit = self._fuse_cache.get(ck)
+        if hit is None:
+            _, spts, sfoot, _ = self._tree(S.id)
+            ltree, lpts, lfoot, (lkeys, ltop) = self._tree(L.id)
+            near = foot = 0.0
+            if touching:
+                dd, _ = ltree.query(spts, k=1, distance_upper_bound=self.p.fuse_near_m)
+                near = float(np.mean(np.isfinite(dd)))
+                foot = max(float(np.mean(points_in_polygon(spts[:, :2], lfoot))) if len(lfoot) >= 3 else 0.0,
+                           float(np.mean(points_in_polygon(lpts[:, :2], sfoot))) if len(sfoot) >= 3 else 0.0)
+            cover = 0.0
+            top = float(spts[:, 2].max())
+            if top < float(ltop.max()):
+                cs = self.p.cover_cell_m
+                sk = np.unique(_cell_keys(spts[:, :2], cs))
+                best = np.full(len(sk), -np.inf)
+                for dx in (-1, 0, 1):
+                    for dy in (-1, 0, 1):
+                        q = sk + dx * _CELL_STRIDE + dy
+                        i = np.clip(np.searchsorted(lkeys, q), 0, len(lkeys) - 1)
+                        best = np.maximum(best, np.where(lkeys[i] == q, ltop[i], -np.inf))
+                cover = float(np.mean(best > top))
+            hit = (near, foot, cover)
+            self._fuse_cache[ck] = hit
+        return hit
+
+    def _same_top(self, S: _Cluster, L: _Cluster) -> bool:
+        """Whether S and L have support surfaces at the same height (within ``surface_same_dz_m``)
+        that touch in plan: one top seen in two parts (the two ends of a desk top seen from
+        different spots)."""
+        ck = ("top", S.id, S.version, L.id, L.version)
+        if ck in self._fuse_cache:
+            return self._fuse_cache[ck]
+        self._fuse_cache[ck] = False
+        ss = [x for m in S.members for x in self.patches[m].surfaces]
+        ls = [x for m in L.members for x in self.patches[m].surfaces]
+        for a in ss:
+            for b in ls:
+                if abs(a.height - b.height) > self.p.surface_same_dz_m:
+                    continue
+                g = self.p.fuse_max_gap_m
+                if np.any(a.polygon.min(axis=0) > b.polygon.max(axis=0) + g) or \
+                        np.any(b.polygon.min(axis=0) > a.polygon.max(axis=0) + g):
+                    continue
+                gap = min(float(np.min(distance_to_polygon(a.polygon, b.polygon))),
+                          float(np.min(distance_to_polygon(b.polygon, a.polygon))))
+                if gap <= g:
+                    self._fuse_cache[ck] = True
+                    return True
+        return False
 
     def fuse(self) -> int:
-        """Merge stable clusters whose voxels overlap (module docstring); returns the number of fusions."""
+        """Merge stable clusters where one is a view or a part of the other (module docstring);
+        returns the number of fusions."""
         n = 0
+        p = self.p
         while True:
             best = None
-            for (a, b), d in self.dist.items():
-                if d > self.p.fuse_max_gap_m or a not in self.stable or b not in self.stable:
+            for (a, b), d in sorted(self.dist.items()):
+                if a not in self.stable or b not in self.stable:
                     continue
                 A, B = self.clusters[a], self.clusters[b]
-                inter = len(np.intersect1d(A.fkeys, B.fkeys, assume_unique=True))
-                if inter == 0:
+                S, L = (A, B) if (len(A.keys), -A.id) <= (len(B.keys), -B.id) else (B, A)
+                rests = self._rests_on(S, L)
+                touching = d <= p.fuse_max_gap_m
+                if rests and not touching:
                     continue
-                iou = inter / (len(A.fkeys) + len(B.fkeys) - inter)
-                small, big = (A, B) if len(A.fkeys) <= len(B.fkeys) else (B, A)
-                contain = inter / len(small.fkeys)
-                ok = iou >= self.p.fuse_iou or (contain >= self.p.fuse_contain and not self._rests_on(small, big))
-                if not ok:
+                near, foot, cover = self._fuse_stats(S, L, touching)
+                if rests and near < p.fuse_view:            # rests on L and is not a view of L's surfaces
                     continue
-                score = (max(iou, contain), -a, -b)
-                if best is not None and score <= best[0]:
+                score = max(near / p.fuse_near if touching else 0.0,
+                            foot / p.fuse_footprint if touching else 0.0,
+                            cover / p.fuse_cover if not rests else 0.0,
+                            1.0 if touching and not rests and self._same_top(S, L) else 0.0)
+                if score < 1.0 or (best is not None and score <= best[0]):
                     continue
                 if not self._union_stable(A, B):
                     continue
-                best = (score, a, b, iou, contain)
+                best = (score, L.id, S.id, near, foot, cover)
             if best is None:
                 return n
-            _, a, b, iou, contain = best
-            into, frm = (a, b) if len(self.clusters[a].keys) >= len(self.clusters[b].keys) else (b, a)
-            self._merge(into, frm, "fuse", max(iou, contain))
-            self.actions[-1].update({"iou": round(iou, 4), "contain": round(contain, 4)})
+            _, into, frm, near, foot, cover = best
+            self._merge(into, frm, "fuse", 0.0, near=round(near, 4), footprint=round(foot, 4), cover=round(cover, 4))
             n += 1
 
-
-def _final_supports(objs: list[dict], params: LinkParams):
-    """Support of every object by propagation from the floor: (order of becoming stable, support,
-    supports, support polygon, height) per object; None for one that is not stable."""
-    n = len(objs)
-    result: list = [None] * n
-    stable: list[int] = []
-    changed = True
-    while changed:
-        changed = False
-        for i, o in enumerate(objs):
-            if result[i] is not None:
-                continue
-            pts = o["points"]
-            com = o["com"]
-            floor = _floor_contacts(pts, params)
-            ok, hull = _com_inside(com, floor)
-            if ok:
-                result[i] = ("floor", ["floor"], hull, 0.0)
-                stable.append(i)
-                changed = True
-                continue
-            parts, weights, used = [floor], {}, []
-            for j in stable:
-                for s in objs[j]["surfaces"]:
-                    c = _surface_contacts(pts, s, params)
-                    if len(c) >= params.min_contact_points:
-                        parts.append(c)
-                        weights[j] = weights.get(j, 0) + len(c)
-                        used.append((j, s.height, len(c)))
-            if not weights:
-                continue
-            ok, hull = _com_inside(com, np.vstack(parts))
-            if ok:
-                main = max(weights, key=lambda j: (weights[j], -j))
-                h = max((u for u in used if u[0] == main), key=lambda u: u[2])[1]
-                sup = (["floor"] if len(floor) else []) + [f"#{j}" for j in sorted(weights)]
-                result[i] = (f"#{main}", sup, hull, float(h))
-                stable.append(i)
-                changed = True
-    return result
+    # -- result
+    def final_supports(self) -> dict[int, tuple]:
+        """Per stable cluster, by propagation from the floor up over the final clusters only:
+        (support cluster id or None for the floor, supporting ids, support polygon, height)."""
+        done: dict[int, tuple] = {}
+        order = sorted(self.stable)
+        changed = True
+        while changed:
+            changed = False
+            for cid in order:
+                if cid in done:
+                    continue
+                c = self.clusters[cid]
+                floor_only, _ = self._support(c.members, {cid}, c.floor_hull, c.n_floor, c.wall_hull, stable=set())
+                ok, hull = self._stable(c.com, floor_only, c.footprint)
+                if ok:
+                    done[cid] = (None, [], hull, 0.0)
+                    changed = True
+                    continue
+                pts, partners = self._support(c.members, {cid}, c.floor_hull, c.n_floor, c.wall_hull,
+                                              stable=set(done))
+                if not partners:
+                    continue
+                ok, hull = self._stable(c.com, pts, c.footprint)
+                if ok:
+                    main = max(partners, key=lambda o: (partners[o][0], -o))
+                    done[cid] = (main, sorted(partners), hull, float(partners[main][1]))
+                    changed = True
+        return done
 
 
-def link_patches(patches: Sequence[Patch], height: float, params: LinkParams = LinkParams(),
+def link_patches(patches: Sequence[Patch], frame_polygon, height: float, params: LinkParams = LinkParams(),
                  progress=None) -> LinkResult:
     """Algorithm 1 with the extensions of the module docstring on the patches of all scans (room
-    frame); ``height``: the room frame's ceiling height (for the near-ceiling heuristic).
+    frame); ``frame_polygon`` (K, 2) and ``height``: the room frame (walls for the wall contacts,
+    ceiling for the near-ceiling heuristic; ``frame_polygon`` None: no wall contacts).
 
     Objects are numbered ``object_00`` ... by decreasing size (occupied voxels)."""
     t0 = time.perf_counter()
-    L = _Linker(patches, height, params)
+    L = _Linker(patches, frame_polygon, height, params)
     t_prep = time.perf_counter() - t0
     L._propagate()
     initially_stable = len(L.stable)
-    links = fusions = 0
-    rounds = 0
+    links = fusions = rounds = 0
     while True:
         rounds += 1
         a = L.link()
-        b = L.fuse()
+        b = L.fuse() if params.fuse else 0
         links, fusions = links + a, fusions + b
         if b == 0:
             break
     t_link = time.perf_counter() - t0 - t_prep
-    kept = sorted(L.stable, key=lambda c: (-len(L.clusters[c].keys), min(L.clusters[c].members)))
-    dropped = sorted(L.patches[i].key for c in L.clusters if c not in L.stable for i in L.clusters[c].members)
-    objs = []
+    sup = L.final_supports()
+    kept = sorted(sup, key=lambda c: (-len(L.clusters[c].keys), min(L.clusters[c].members)))
+    ids = {c: f"object_{k:02d}" for k, c in enumerate(kept)}
+    out = []
     for c in kept:
         C = L.clusters[c]
-        mem = sorted(C.members, key=lambda i: L.patches[i].key)
-        ps = [L.patches[i] for i in mem]
-        pts = np.vstack([p.points for p in ps]).astype(np.float64)
-        objs.append({"points": pts, "com": C.com, "members": mem,
-                     "surfaces": [s for p in ps for s in p.surfaces]})
-    sup = _final_supports(objs, params)
-    out = []
-    ids = {}
-    order = [i for i in range(len(objs)) if sup[i] is not None]
-    for k, i in enumerate(order):
-        ids[f"#{i}"] = f"object_{k:02d}"
-    for i in order:
-        o = objs[i]
-        ps = [L.patches[m] for m in o["members"]]
+        ps = sorted((L.patches[i] for i in C.members), key=lambda p: p.key)
+        main, partners, hull, h = sup[c]
         cols = None if any(p.colours is None for p in ps) else np.vstack([p.colours for p in ps])
-        main, supports, hull, h = sup[i]
-        out.append(LinkedObject(id=ids[f"#{i}"], points=o["points"], normals=np.vstack([p.normals for p in ps]),
-                                colours=cols, patches=[p.key for p in ps], support=ids.get(main, main),
-                                supports=[ids.get(s, s) for s in supports], support_height=h,
-                                centre_of_mass=np.asarray(o["com"], float), support_polygon=hull,
-                                surfaces=o["surfaces"]))
-    unsupported = [objs[i]["members"] for i in range(len(objs)) if sup[i] is None]
-    for mem in unsupported:
-        dropped.extend(L.patches[m].key for m in mem)
+        out.append(LinkedObject(
+            id=ids[c], points=np.vstack([p.points for p in ps]).astype(np.float64),
+            normals=np.vstack([p.normals for p in ps]), colours=cols, patches=[p.key for p in ps],
+            support="floor" if main is None else ids[main], supports=[ids[o] for o in partners],
+            support_height=h, centre_of_mass=np.asarray(C.com, dtype=np.float64), support_polygon=hull,
+            surfaces=[s for p in ps for s in p.surfaces]))
+    dropped = sorted(L.patches[i].key for c in L.clusters if c not in sup for i in L.clusters[c].members)
     metrics = {"patches": len(L.patches), "initially_stable": initially_stable, "links": links, "fusions": fusions,
                "rounds": rounds, "objects": len(out), "dropped_patches": len(dropped),
-               "unsupported_after_fusion": len(unsupported), "candidate_pairs": len(L.dist) + links + fusions,
-               "stability_evaluations": L.evaluations, "seconds_prepare": round(t_prep, 3),
-               "seconds_link": round(t_link, 3), "seconds": round(time.perf_counter() - t0, 3)}
+               "unsupported_at_the_end": len(L.stable) - len(sup), "stability_evaluations": L.evaluations,
+               "seconds_prepare": round(t_prep, 3), "seconds_link": round(t_link, 3),
+               "seconds": round(time.perf_counter() - t0, 3)}
     if progress:
         progress(f"link: {len(L.patches)} patches -> {len(out)} objects ({links} links, {fusions} fusions, "
                  f"{len(dropped)} patches dropped, {metrics['seconds']:.1f} s)")
-    return LinkResult(out, sorted(dropped), L.actions, metrics)
+    return LinkResult(out, dropped, L.actions, metrics)

@@ -1,0 +1,307 @@
+"""Objects from scans (thesis 3.3.5 patch extraction, 3.3.6 stability linking).
+
+Synthetic rooms for the mechanics (mesh refinement and deformation, Euclidean clustering, the
+resting cut, linking a desk top seen alone with legs seen from elsewhere), PCL's real scans for the
+clustering (the cluster-extraction tutorial's table: five clusters; the stereo mug scan), and the
+small preprocessed tiny room of recon_fixtures end to end: three scans -> patches -> objects,
+compared with the room's truth through quake_addon.recon.evaluation only.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from quake_addon.preprocess.point_cloud import read_point_cloud
+from quake_addon.recon import evaluation
+from quake_addon.recon.patch_extraction import (Patch, PatchParams, deform_room_mesh, euclidean_clusters,
+                                                extract_patches, horizontal_surfaces, room_mesh, scan_patches)
+from quake_addon.recon.stability_linking import centre_of_mass, is_stable, link_patches
+
+SCANS = ROOT / "tests" / "data" / "scans"
+TRUTH_NAMES = ("pose_truth", "world_from_base", "cloud_world", "room.json", "labels.npz", "truth/")
+
+
+def box_iou_3d(lo_a, hi_a, lo_b, hi_b) -> float:
+    """Intersection over union of two axis-aligned boxes."""
+    lo = np.maximum(lo_a, lo_b)
+    hi = np.minimum(hi_a, hi_b)
+    inter = float(np.prod(np.clip(hi - lo, 0.0, None)))
+    union = float(np.prod(np.asarray(hi_a) - lo_a) + np.prod(np.asarray(hi_b) - lo_b)) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def ransac_plane(points, threshold, iterations, rng):
+    """Inliers (bool) of the plane with most points within ``threshold`` (seeded, like PCL's SAC)."""
+    best, best_n = None, -1
+    for _ in range(iterations):
+        a, b, c = points[rng.choice(len(points), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        norm = np.linalg.norm(n)
+        if norm < 1e-12:
+            continue
+        inl = np.abs((points - a) @ (n / norm)) <= threshold
+        if inl.sum() > best_n:
+            best, best_n = inl, int(inl.sum())
+    return best
+
+
+# ------------------------------------------------------------------------------ synthetic rooms
+ROOM = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 2.5], [0.0, 2.5]])
+HEIGHT = 2.4
+
+
+def _grid(x0, x1, y0, y1, step):
+    gx, gy = np.meshgrid(np.arange(x0, x1 + 1e-9, step), np.arange(y0, y1 + 1e-9, step))
+    return gx.ravel(), gy.ravel()
+
+
+def _plane(axis, value, a0, a1, b0, b1, step, normal):
+    """Points on an axis-aligned rectangle with constant ``normal``."""
+    u, v = _grid(a0, a1, b0, b1, step)
+    w = np.full(len(u), float(value))
+    pts = {"x": np.column_stack([w, u, v]), "y": np.column_stack([u, w, v]), "z": np.column_stack([u, v, w])}[axis]
+    return pts, np.tile(np.asarray(normal, float), (len(pts), 1))
+
+
+def _box(lo, hi, step, faces="all"):
+    """Points on the faces of a box (outward normals), bottom excluded."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    parts = [_plane("z", z1, x0, x1, y0, y1, step, (0, 0, 1)),
+             _plane("x", x0, y0, y1, z0, z1, step, (-1, 0, 0)), _plane("x", x1, y0, y1, z0, z1, step, (1, 0, 0)),
+             _plane("y", y0, x0, x1, z0, z1, step, (0, -1, 0)), _plane("y", y1, x0, x1, z0, z1, step, (0, 1, 0))]
+    if faces != "all":
+        parts = [parts[i] for i in faces]
+    return np.vstack([p for p, _ in parts]), np.vstack([n for _, n in parts])
+
+
+def _room_shell(step=0.04, shift_x0=0.0):
+    """Floor, ceiling and walls of ROOM (the wall x = 0 moved by ``shift_x0``), normals inwards."""
+    parts = [_plane("z", 0.0, 0, 3, 0, 2.5, step, (0, 0, 1)), _plane("z", HEIGHT, 0, 3, 0, 2.5, step, (0, 0, -1)),
+             _plane("x", shift_x0, 0, 2.5, 0, HEIGHT, step, (1, 0, 0)),
+             _plane("x", 3.0, 0, 2.5, 0, HEIGHT, step, (-1, 0, 0)),
+             _plane("y", 0.0, 0, 3, 0, HEIGHT, step, (0, 1, 0)), _plane("y", 2.5, 0, 3, 0, HEIGHT, step, (0, -1, 0))]
+    return np.vstack([p for p, _ in parts]), np.vstack([n for _, n in parts])
+
+
+def _desk(step=0.01, top=True, legs=True, x0=1.0, y0=1.0):
+    """A 1.0 x 0.6 m desk, top at 0.72 (3 cm thick), 5 cm legs at the corners."""
+    parts = []
+    if top:
+        parts.append(_box((x0, y0, 0.69), (x0 + 1.0, y0 + 0.6, 0.72), step))
+    if legs:
+        for lx in (x0, x0 + 0.95):
+            for ly in (y0, y0 + 0.55):
+                parts.append(_box((lx, ly, 0.0), (lx + 0.05, ly + 0.05, 0.69), step, faces=(1, 2, 3, 4)))
+    return np.vstack([p for p, _ in parts]), np.vstack([n for _, n in parts])
+
+
+def _patch(points, normals, scan, index=0):
+    p = Patch(scan=scan, index=index, points=np.asarray(points, float), normals=np.asarray(normals, np.float32),
+              colours=None)
+    p.surfaces = horizontal_surfaces(p.points, p.normals)[0]
+    return p
+
+
+# ----------------------------------------------------------------------------- 3.3.5 mechanics
+def test_room_mesh_is_refined_conforming_and_faces_inwards():
+    v, f, part = room_mesh(ROOM, HEIGHT, 0.25)
+    e = np.linalg.norm(v[f[:, [1, 2, 0]]] - v[f], axis=2)
+    assert e.max() <= 0.25 + 1e-9
+    edges = np.sort(np.vstack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, count = np.unique(edges, axis=0, return_counts=True)
+    assert np.all(count == 2)                                      # closed, no T-junctions
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    inward = np.array([1.5, 1.25, HEIGHT / 2]) - v[f].mean(axis=1)
+    assert np.all(np.einsum("ij,ij->i", n, inward) > 0)
+    assert set(np.unique(part)) == {0, 1, 2}
+
+
+def test_deformation_follows_a_moved_wall_and_J_decreases():
+    pts, nrm = _room_shell(shift_x0=0.04)                         # the real wall is 4 cm inside the frame
+    v, f, part = room_mesh(ROOM, HEIGHT, 0.25)
+    vd, J = deform_room_mesh(v, f, pts, PatchParams(), normals=nrm)
+    assert len(J) > 5 and np.all(np.diff(J) <= 1e-12) and J[-1] < 0.5 * J[0]
+    on_wall = np.abs(v[:, 0]) < 1e-9
+    middle = on_wall & (v[:, 1] > 0.3) & (v[:, 1] < 2.2) & (v[:, 2] > 0.3) & (v[:, 2] < HEIGHT - 0.3)
+    assert np.median(vd[middle, 0]) == pytest.approx(0.04, abs=0.01)
+    far = np.abs(v[:, 0] - 3.0) < 1e-9
+    assert np.max(np.abs(vd[far, 0] - 3.0)) < 0.01                # the other walls stay
+
+
+def test_furniture_does_not_drag_the_walls():
+    room, rn = _room_shell()
+    box, bn = _box((0.06, 1.0, 0.0), (0.66, 2.0, 2.0), 0.02)     # a wardrobe 6 cm from the wall x = 0
+    v, f, _ = room_mesh(ROOM, HEIGHT, 0.25)
+    vd, J = deform_room_mesh(v, f, np.vstack([room, box]), PatchParams(), normals=np.vstack([rn, bn]))
+    assert np.max(np.linalg.norm(vd - v, axis=1)) < 0.03
+
+
+def test_euclidean_clusters_is_pcls_definition_with_deterministic_labels():
+    line = lambda x0, n, step: np.column_stack([x0 + step * np.arange(n), np.zeros(n), np.zeros(n)])  # noqa: E731
+    pts = np.vstack([line(0.0, 150, 0.0199),            # one chain (every gap < 2 cm)
+                     line(10.0, 200, 0.0199),           # the largest
+                     line(20.0, 60, 0.0199), line(20.0 + 59 * 0.0199 + 0.0201, 60, 0.0199),  # gap just over 2 cm
+                     line(30.0, 150, 0.0199)])          # same size as the first: later index, later label
+    lab = euclidean_clusters(pts, 0.02, 100)
+    assert lab[150] == 0 and lab[0] == 1 and lab[-1] == 2    # by size, then first index
+    assert np.all(lab[350:470] == -1)                     # two chains of 60: below min_points
+    assert len(set(lab[lab >= 0])) == 3
+    assert np.all(euclidean_clusters(pts, 0.0202, 100)[350:470] == 3)   # joined at a larger tolerance
+
+
+def test_table_scene_gives_pcls_five_clusters():
+    cloud = read_point_cloud(SCANS / "table_scene_lms400_downsampled.pcd")
+    pts = cloud.points.astype(np.float64)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    rng = np.random.default_rng(0)
+    for _ in range(2):                                    # the table and the floor
+        pts = pts[~ransac_plane(pts, 0.01, 200, rng)]
+    lab = euclidean_clusters(pts, 0.02, 100)
+    sizes = np.bincount(lab[lab >= 0])
+    assert len(sizes) == 5
+    assert 1386 in sizes                                   # the tutorial's second cluster, exactly
+    assert np.all(np.diff(sizes) <= 0)
+
+
+def test_mug_scan_gives_the_mug():
+    from quake_addon.recon.pose_invariant_similarity import downsample
+    cloud = read_point_cloud(SCANS / "table_scene_mug_stereo_textured.pcd")
+    pts = cloud.points.astype(np.float64)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    rest = pts[~ransac_plane(pts, 0.01, 200, np.random.default_rng(0))]     # the table
+    rest = downsample(rest, np.zeros_like(rest), None, 0.005)[0]             # bounded work: 5 mm average
+    lab = euclidean_clusters(rest, 0.02, 100)
+    boxes = [(rest[lab == k].min(axis=0), rest[lab == k].max(axis=0)) for k in range(lab.max() + 1)]
+    mugs = [(lo, hi) for lo, hi in boxes if lo[2] < 1.0 and np.all(hi - lo < 0.16) and np.all(hi - lo > 0.06)]
+    assert len(boxes) >= 4 and len(mugs) == 1              # the mug, alone, near the camera
+
+
+def test_objects_resting_on_a_surface_are_cut_from_it_and_linked_onto_it():
+    room, rn = _room_shell()
+    desk, dn = _desk(x0=1.0, y0=1.0)
+    box, bn = _box((1.4, 1.2, 0.72), (1.6, 1.4, 0.92), 0.01)           # a box on the desk
+    pts, nrm = np.vstack([room, desk, box]), np.vstack([rn, dn, bn])
+    patches = extract_patches(pts, nrm, None, ROOM, HEIGHT, scan="s0")
+    assert len(patches) == 2
+    joined = extract_patches(pts, nrm, None, ROOM, HEIGHT, PatchParams(separate_resting=False), scan="s0")
+    assert len(joined) == 1
+    res = link_patches(patches, ROOM, HEIGHT)
+    assert len(res.objects) == 2
+    desk_obj, box_obj = sorted(res.objects, key=lambda o: -len(o.points))
+    assert desk_obj.support == "floor" and box_obj.support == desk_obj.id
+    assert box_obj.support_height == pytest.approx(0.72, abs=0.01)
+    assert is_stable(box_obj.points, [desk_obj], ROOM) and not is_stable(box_obj.points, [], ROOM)
+
+
+def test_desk_top_seen_alone_links_with_legs_seen_from_elsewhere():
+    top, tn = _desk(top=True, legs=False)
+    legs, ln = _desk(top=False, legs=True)
+    patches = [_patch(top, tn, "spot_a"), _patch(legs, ln, "spot_b")]
+    assert not is_stable(top) and is_stable(legs)
+    res = link_patches(patches, ROOM, HEIGHT)
+    assert len(res.objects) == 1 and res.dropped == []
+    assert sorted(res.objects[0].patches) == [("spot_a", 0), ("spot_b", 0)]
+    assert res.metrics["links"] == 1
+
+
+def test_two_views_of_one_desk_fuse_and_neighbours_stay_apart():
+    d1, n1 = _desk(x0=0.3, y0=0.3)
+    legs = d1[:, 2] < 0.69
+    front = legs | (d1[:, 1] < 0.75)                        # view A: the legs and the front of the top
+    back = legs | (d1[:, 1] > 0.45)                         # view B: the legs and the back of the top
+    d2, n2 = _desk(x0=1.35, y0=0.3)                         # a second desk 5 cm to the right
+    patches = [_patch(d1[front], n1[front], "a"), _patch(d1[back], n1[back], "b"), _patch(d2, n2, "a", 1)]
+    assert all(is_stable(p.points) for p in patches)      # each view stands on its own: linking cannot join them
+    res = link_patches(patches, ROOM, HEIGHT)
+    assert sorted(len(o.patches) for o in res.objects) == [1, 2]
+    assert [a["kind"] for a in res.actions] == ["fuse"]
+
+
+def test_floating_near_ceiling_patch_is_dropped():
+    desk, dn = _desk()
+    ceiling_junk, cn = _box((1.2, 1.1, 2.2), (1.5, 1.3, 2.25), 0.02)  # mis-estimated ceiling remnant
+    res = link_patches([_patch(desk, dn, "a"), _patch(ceiling_junk, cn, "a", 1)], ROOM, HEIGHT)
+    assert len(res.objects) == 1 and res.dropped == [("a", 1)]
+
+
+def test_centre_of_mass_counts_each_voxel_once():
+    dense, _ = _plane("z", 0.5, 0, 0.5, 0, 1, 0.002, (0, 0, 1))     # near the scanner: dense
+    sparse, _ = _plane("z", 0.5, 0.5, 1.0, 0, 1, 0.019, (0, 0, 1))  # far: sparse
+    c = centre_of_mass(np.vstack([dense, sparse, dense]))          # the dense half twice (two scans)
+    assert c[0] == pytest.approx(0.5, abs=0.02)
+    assert np.vstack([dense, sparse])[:, 0].mean() < 0.3           # the plain mean is far off
+
+
+def test_modules_are_truth_blind():
+    for name in ("patch_extraction.py", "stability_linking.py"):
+        src = (ROOT / "quake_addon" / "recon" / name).read_text(encoding="utf-8")
+        for bad in TRUTH_NAMES + ("from .evaluation", "evaluation import", "recon.evaluation"):
+            assert bad not in src, (name, bad)
+
+
+# -------------------------------------------------------------------------- the tiny room end to end
+@pytest.fixture(scope="module")
+def tiny3_objects(request, tmp_path_factory):
+    from recon_fixtures import recon_clouds
+    from session_fixtures import session_cache_root
+
+    from quake_addon.recon.inputs import load_scan_inputs
+    from quake_addon.recon.pipeline import reconstruct
+    from quake_addon.recon.room_frame import RoomFrame
+    from quake_addon.recon.scan_alignment import AlignmentResult
+    import json
+
+    session, clouds = recon_clouds(session_cache_root(request))
+    out = tmp_path_factory.mktemp("objects") / "scene"
+    reconstruct([clouds], out, until="frame", progress=None)
+    align = AlignmentResult.from_dict(json.loads((out / "recon" / "align.json").read_text())["result"])
+    frame = RoomFrame.from_dict(json.loads((out / "recon" / "frame.json").read_text())["result"])
+    scans = load_scan_inputs([clouds])
+    poses, patches, infos = {}, [], []
+    for k, s in enumerate(scans):
+        poses[s.name] = frame.room_from_aligned @ align.poses[k]
+        info = {}
+        patches += scan_patches(s, poses[s.name], frame.polygon, frame.height, info=info)
+        infos.append(info)
+    result = link_patches(patches, frame.polygon, frame.height)
+    world_from_recon = evaluation.frame_alignment(poses, evaluation.true_spot_poses(clouds))
+    return session, frame, patches, infos, result, world_from_recon
+
+
+def test_tiny_room_J_decreases_in_every_scan(tiny3_objects):
+    _, _, patches, infos, _, _ = tiny3_objects
+    for info in infos:
+        J = np.asarray(info["J"])
+        assert len(J) > 1 and np.all(np.diff(J) <= 1e-9) and J[-1] < J[0]
+        assert info["patches"] >= 1 and info["interior"] < info["points"]
+    assert all(p.origin is not None for p in patches)
+
+
+def test_tiny_room_gives_desk_vase_and_box(tiny3_objects):
+    from quake_addon.geometry import apply_transform
+    from quake_addon.scanner.world import build_room, load_room_spec
+
+    session, frame, patches, _, result, X = tiny3_objects
+    room = build_room(load_room_spec(Path(session) / "room.json"))
+    truth = {o.id: o.world_bounds() for o in room.objects}
+    assert sorted(truth) == ["box_1", "desk_1", "vase_1"]
+    assert len(result.objects) == 3
+    match = {}
+    for o in result.objects:
+        w = apply_transform(X, o.points)
+        ious = {k: box_iou_3d(w.min(axis=0), w.max(axis=0), lo, hi) for k, (lo, hi) in truth.items()}
+        best = max(ious, key=ious.get)
+        assert ious[best] >= 0.25, ious
+        match[best] = o
+    assert sorted(match) == ["box_1", "desk_1", "vase_1"]
+    assert match["vase_1"].support == match["desk_1"].id
+    assert match["desk_1"].support == "floor" and match["box_1"].support == "floor"
+    byid = {o.id: o for o in result.objects}
+    for o in result.objects:
+        below = [byid[s] for s in o.supports if s in byid]
+        assert is_stable(o.points, below, frame.polygon), o.id
+        assert o.colours is not None and len(o.colours) == len(o.points) == len(o.normals)
+    assert sum(len(o.patches) for o in result.objects) + len(result.dropped) == len(patches)

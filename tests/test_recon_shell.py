@@ -1,0 +1,467 @@
+"""Textured shell and floor inpainting (thesis 3.3.7, Appendix A: ``quake_addon.recon.shell_texture``,
+``quake_addon.recon.floor_inpainting``).
+
+Input: the small preprocessed session of the tiny room with three spots (``recon_fixtures``: a
+desk with a vase on it and a box on the floor), reconstructed up to the room frame by the
+pipeline.  The texture is measured against the virtual room's truth (only here, never in the
+modules): every texel is mapped into the world by ``evaluation.frame_alignment``, the surface's
+albedo and irradiance there are ray-cast (:func:`shell_truth`), and a floor texel's colour is
+called a *furniture colour* when it is farther from the floor's expected colour than the floor's own
+reproduction noise and closer to some furniture material (:func:`furniture_colour`).
+"""
+from __future__ import annotations
+
+import json
+import math
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from recon_fixtures import recon_clouds
+from session_fixtures import session_cache_root
+from quake_addon.geometry import apply_transform, transform_normals
+from quake_addon.recon.floor_inpainting import InpaintParams, grabcut_refine, refine_and_inpaint
+from quake_addon.recon.inputs import load_scan_inputs
+from quake_addon.recon.shell_texture import (ShellTextureParams, _skyline_pack, atlas_metrics, exposure_gains,
+                                             make_atlas, planar_charts, plot_shell, rasterise_atlas, texture_shell,
+                                             view_resolution, write_texture_png)
+from quake_addon.scene_model.shell import extruded_shell_mesh
+
+SRGB_TO_XYZ = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
+WHITE = np.array([0.9505, 1.0, 1.089])
+
+
+# ------------------------------------------------------------------------------------------ truth
+def _lab(rgb: np.ndarray) -> np.ndarray:
+    """CIELAB (D65) of linear RGB (N, 3)."""
+    xyz = np.maximum(np.asarray(rgb, np.float64), 0.0) @ SRGB_TO_XYZ.T / WHITE
+    d = 6.0 / 29.0
+    f = np.where(xyz > d ** 3, np.cbrt(xyz), xyz / (3 * d * d) + 4.0 / 29.0)
+    return np.column_stack([116 * f[:, 1] - 16, 500 * (f[:, 0] - f[:, 1]), 200 * (f[:, 1] - f[:, 2])])
+
+
+def _srgb_decode(u8: np.ndarray) -> np.ndarray:
+    x = np.asarray(u8, np.float64) / 255.0
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
+def _irradiance(room, q: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the camera model lights a surface point with: (E with every light's hard shadow, E
+    without shadows, the ambient part alone), (N, 3) each."""
+    from quake_addon.scanner.sensors.camera_model import CameraModelParams, WideAngleCamera
+    cam = types.SimpleNamespace(params=CameraModelParams())
+    amb = np.broadcast_to(WideAngleCamera.ambient_irradiance(cam, room), (len(q), 3)).astype(np.float64).copy()
+    E, E_open = amb.copy(), amb.copy()
+    soa_p, soa_n = np.ascontiguousarray(q.T, np.float32), np.ascontiguousarray(n.T, np.float32)
+    for light in room.lights:
+        e = WideAngleCamera._light_irradiance(light, soa_p, soa_n).astype(np.float64)
+        lp = np.asarray(light.position, np.float64)
+        o = q + 2e-3 * n
+        v = lp - o
+        dist = np.linalg.norm(v, axis=1)
+        hits = room.cast(o, v / dist[:, None], with_albedo=False)
+        blocked = (hits.t < dist - 3e-3 - 1e-3 * dist) & ~hits.emissive
+        colour = np.asarray(light.colour, np.float64)[None, :]
+        E += (e * ~blocked)[:, None] * colour
+        E_open += e[:, None] * colour
+    return E, E_open, amb
+
+
+def shell_truth(st, room, world_from_recon: np.ndarray, camera_world: dict, free_range_m: float = 1.0) -> dict:
+    """Per texel of ``st`` (in the order of ``st.points``): ``q`` (world point), ``albedo`` and
+    ``hit_shell`` (the room's surface there, ray-cast from 5 cm in front of it), ``E`` (irradiance
+    with shadows), ``E_open`` (without), ``E_ambient`` (the ambient part), ``emissive`` (a window
+    pane or lamp there), ``free`` (no object in front of the surface: straight up from a floor
+    texel to the ceiling, ``free_range_m`` for walls and ceiling), ``source_furniture`` (the ray
+    from the true camera centre of the texel's source scan meets an object first), ``part``,
+    ``inpainted``."""
+    X = np.asarray(world_from_recon, np.float64)
+    q = apply_transform(X, st.points)
+    n_room = np.zeros_like(st.points)
+    part = st.part[st.rows, st.cols]
+    # normals of the shell parts in the room frame: floor up, ceiling down, walls into the room
+    face = np.zeros(len(part), np.int64)
+    fn = np.cross(st.vertices[st.faces[:, 1]] - st.vertices[st.faces[:, 0]],
+                  st.vertices[st.faces[:, 2]] - st.vertices[st.faces[:, 0]])
+    fn /= np.linalg.norm(fn, axis=1)[:, None]
+    for p in np.unique(part):
+        face[part == p] = np.flatnonzero(st.face_part == p)[0]
+    n_room = fn[face]
+    n = transform_normals(X, n_room)
+    front = room.cast(q + 0.05 * n, -n)
+    hit_shell = (front.object_index == -1) & np.isfinite(front.t)
+    # the true surface point (the frame is a few millimetres off: a ray from q itself may start
+    # behind the true wall and be blocked by it)
+    surf = np.where((hit_shell & (np.abs(front.t - 0.05) < 0.05))[:, None], front.point, q)
+    up = room.cast(surf + 2e-3 * n, n, with_albedo=False)
+    rng = np.where(part == st.floor_part, np.inf, free_range_m)
+    free = ~((up.object_index >= 0) & (up.t < rng))
+    src = st.source[st.rows, st.cols]
+    source_furniture = np.zeros(len(q), bool)
+    for k, name in enumerate(st.scan_names):
+        sel = src == k
+        if not sel.any():
+            continue
+        c = np.asarray(camera_world[name], np.float64)
+        v = q[sel] - c
+        d = np.linalg.norm(v, axis=1)
+        h = room.cast(c, v / d[:, None], with_albedo=False)
+        source_furniture[sel] = (h.object_index >= 0) & (h.t < d - 0.02)
+    E, E_open, E_amb = _irradiance(room, surf, n)
+    return {"q": q, "n": n, "albedo": front.albedo.astype(np.float64), "hit_shell": hit_shell,
+            "emissive": np.asarray(front.emissive, bool),
+            "E": E, "E_open": E_open, "E_ambient": E_amb, "free": free, "source_furniture": source_furniture,
+            "part": part,
+            "inpainted": st.inpainted[st.rows, st.cols]}
+
+
+def fit_exposure(st, truth: dict, parts) -> np.ndarray:
+    """Per-channel factor k with texture ≈ k · albedo · E / π, fitted (median) on the texels of
+    ``parts`` that show their own surface (free, the source sees the shell, not inpainted)."""
+    c = _srgb_decode(st.texture[st.rows, st.cols])
+    ref = (np.isin(truth["part"], list(parts)) & truth["free"] & truth["hit_shell"] & ~truth["source_furniture"]
+           & ~truth["inpainted"] & (np.asarray(truth["E"]).min(axis=1) > 0))
+    pred = truth["albedo"][ref] * truth["E"][ref] / math.pi
+    ok = (pred > 1e-4).all(axis=1) & (c[ref] > 0.01).all(axis=1)
+    return np.median(c[ref][ok] / pred[ok], axis=0)
+
+
+def _fit_scale(c: np.ndarray, base: np.ndarray, extra: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """The t in [lo, hi] for which base + t · extra is closest to c (least squares per row)."""
+    r = c - base
+    t = np.einsum("ij,ij->i", r, extra) / np.maximum(np.einsum("ij,ij->i", extra, extra), 1e-12)
+    return np.clip(t, lo, hi)
+
+
+def furniture_colour(colour_u8: np.ndarray, albedo, E_shadow, E_open, k, furniture_rgb, tau: float | None = None,
+                     reference: np.ndarray | None = None):
+    """Which texels have a furniture colour, and the threshold used.
+
+    Expected floor colour: k · albedo · E / π (k the texture's own exposure, E the camera model's
+    irradiance) with E anywhere between its value with every light's shadow (``E_shadow``, the
+    ambient alone where a light is blocked) and without shadows (``E_open``): a shadow that the
+    inpainting removed or kept is the floor's own colour.  A furniture material m is expected as
+    s · k · rgb_m · E_open / π with the brightness s in [0.1, 1.5] that fits best (the furniture
+    surface the camera saw there faces elsewhere).  A texel has a furniture colour when its CIELAB
+    distance ΔE to the floor exceeds ``tau`` (default: the 99th percentile of that distance over
+    ``reference``, the floor's own reproduction noise) and some furniture material is closer.
+    """
+    c = _srgb_decode(colour_u8)
+    lab_c = _lab(c)
+    F0 = k * albedo * np.minimum(E_shadow, E_open) / math.pi
+    dF = k * albedo * np.maximum(E_open - E_shadow, 0.0) / math.pi
+    t = _fit_scale(c, F0, dF, 0.0, 1.0)
+    d_floor = np.linalg.norm(lab_c - _lab(F0 + t[:, None] * dF), axis=1)
+    if tau is None:
+        tau = float(np.percentile(d_floor[reference], 99)) if reference is not None and reference.any() else 10.0
+    d_furn = np.full(len(c), np.inf)
+    zero = np.zeros_like(c)
+    for rgb in furniture_rgb:
+        b = k * np.asarray(rgb)[None, :] * E_open / math.pi
+        s = _fit_scale(c, zero, b, 0.1, 1.5)
+        d_furn = np.minimum(d_furn, np.linalg.norm(lab_c - _lab(s[:, None] * b), axis=1))
+    return (d_floor > tau) & (d_furn < d_floor), tau
+
+
+def furniture_materials(room) -> list:
+    seen, out = set(), []
+    for o in room.objects:
+        for p in o.parts:
+            m = p.material
+            if not m.emissive and m.name not in seen:
+                seen.add(m.name)
+                out.append(tuple(m.rgb))
+    return out
+
+
+def part_measure(st, truth: dict, room, k, parts=None, near_m: float = 0.5) -> dict:
+    """The brief's figure for the shell ``parts`` (default: the floor).  Among the truly free texels
+    (nothing in front of them: on the floor nothing above), the fraction with a furniture colour
+    before (``texture_raw``) and after inpainting (``texture``), over all of them and over those
+    within ``near_m`` of a texel that is not free; the same for the occluded texels (``occluded_*``:
+    furniture in front, what inpainting replaces by the surface's own look); ``colour_reference``:
+    the measure's own false positives, on free texels farther than 0.3 m from any occluded one; and
+    the geometric version: free texels whose source ray meets furniture (``geometric_raw``), and of
+    those the fraction not inpainted (``geometric_kept``)."""
+    from scipy.ndimage import distance_transform_edt
+    parts = [st.floor_part] if parts is None else list(parts)
+    sel = np.isin(truth["part"], parts) & truth["hit_shell"] & ~truth["emissive"]
+    free = truth["free"] & sel
+    grid = np.zeros(st.part.shape, bool)
+    occl = sel & ~truth["free"]
+    grid[st.rows[occl], st.cols[occl]] = True
+    dist = distance_transform_edt(~grid) * st.texel_m if grid.any() else np.full(st.part.shape, np.inf)
+    d = dist[st.rows, st.cols]
+    near = free & (d <= near_m)
+    ref = free & (d > 0.3) & ~truth["source_furniture"] & ~truth["inpainted"]
+    furn = furniture_materials(room)
+    args = (truth["albedo"][sel], truth["E"][sel], truth["E_open"][sel], k, furn)
+    raw, tau = furniture_colour(st.texture_raw[st.rows[sel], st.cols[sel]], *args, reference=ref[sel])
+    fin, _ = furniture_colour(st.texture[st.rows[sel], st.cols[sel]], *args, tau=tau)
+    f_free, f_near, f_occl = free[sel], near[sel], occl[sel]
+    sf = truth["source_furniture"][sel]
+    kept = sf & ~truth["inpainted"][sel]
+
+    def frac(a, m):
+        return float(a[m].mean()) if m.any() else 0.0
+
+    return {"free_texels": int(f_free.sum()), "near_texels": int(f_near.sum()), "occluded_texels": int(f_occl.sum()),
+            "tau": tau, "colour_reference": frac(fin, ref[sel]),
+            "colour_raw": frac(raw, f_free), "colour_final": frac(fin, f_free),
+            "colour_raw_near": frac(raw, f_near), "colour_final_near": frac(fin, f_near),
+            "occluded_colour_raw": frac(raw, f_occl), "occluded_colour_final": frac(fin, f_occl),
+            "geometric_raw": frac(sf, f_free), "geometric_kept": frac(kept, f_free),
+            "geometric_raw_near": frac(sf, f_near), "geometric_kept_near": frac(kept, f_near)}
+
+
+def recon_inputs(recon_dir, clouds_dir):
+    """(scans, room_from_base per scan, polygon, height) of a reconstruction up to the frame."""
+    from quake_addon.recon.room_frame import RoomFrame
+    from quake_addon.recon.scan_alignment import AlignmentResult
+    a = AlignmentResult.from_dict(json.loads(Path(recon_dir, "recon", "align.json").read_text())["result"])
+    f = RoomFrame.from_dict(json.loads(Path(recon_dir, "recon", "frame.json").read_text())["result"])
+    scans = load_scan_inputs([clouds_dir])
+    assert [s.name for s in scans] == list(a.names)
+    return scans, [f.room_from_aligned @ P for P in a.poses], f.polygon, f.height
+
+
+def world_truth(st, scans, poses, clouds_dir, room_json) -> tuple:
+    """(room, world_from_recon, true camera centres) for :func:`shell_truth`."""
+    from quake_addon.recon.evaluation import frame_alignment, true_spot_poses
+    from quake_addon.scanner.world import build_room, load_room_spec
+    truth = true_spot_poses(clouds_dir)
+    X = frame_alignment({s.name: T for s, T in zip(scans, poses)}, truth)
+    cams = {s.name: apply_transform(truth[s.name], np.asarray(s.panorama["centre"], float)[None])[0] for s in scans}
+    return build_room(load_room_spec(room_json)), X, cams
+
+
+# ------------------------------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def tiny3(request):
+    return recon_clouds(session_cache_root(request))
+
+
+@pytest.fixture(scope="module")
+def textured(tiny3, tmp_path_factory):
+    from quake_addon.recon.pipeline import reconstruct
+    session, clouds = tiny3
+    out = tmp_path_factory.mktemp("shell") / "scene"
+    reconstruct([clouds], out, until="frame", progress=None)
+    scans, poses, polygon, height = recon_inputs(out, clouds)
+    lines = []
+    st = texture_shell(scans, poses, polygon, height, ShellTextureParams(), progress=lines.append)
+    room, X, cams = world_truth(st, scans, poses, clouds, session / "room.json")
+    truth = shell_truth(st, room, X, cams)
+    return {"st": st, "room": room, "X": X, "truth": truth, "lines": lines, "polygon": polygon, "height": height,
+            "scans": scans, "poses": poses}
+
+
+# ------------------------------------------------------------------------------------------ atlas
+def _l_room():
+    return np.array([[0, 0], [6, 0], [6, 3], [2.5, 3], [2.5, 1.2], [0, 1.2]], float)
+
+
+def test_planar_charts_are_the_flat_parts():
+    poly = _l_room()
+    v, f, _, part = extruded_shell_mesh(poly, 0.0, 2.4)
+    chart = planar_charts(v, f)
+    assert len(np.unique(chart)) == len(poly) + 2                  # one per wall, floor, ceiling
+    for p in np.unique(part):
+        assert len(np.unique(chart[part == p])) == 1
+
+
+def test_skyline_pack_disjoint_and_inside():
+    rng = np.random.default_rng(3)
+    sizes = [tuple(int(x) for x in rng.integers(3, 40, 2)) for _ in range(25)]
+    side = int(math.ceil(math.sqrt(sum(w * h for w, h in sizes)) * 1.4))
+    pos = _skyline_pack(sizes, side, True)
+    assert pos is not None
+    occ = np.zeros((side, side), int)
+    for (w, h), (x, y, rot) in zip(sizes, pos):
+        if rot:
+            w, h = h, w
+        assert 0 <= x and x + w <= side and 0 <= y and y + h <= side
+        occ[y:y + h, x:x + w] += 1
+    assert occ.max() == 1
+    assert _skyline_pack([(10, 10)], 9, True) is None
+
+
+@pytest.mark.parametrize("method", ["planar", "xatlas"])
+def test_atlas_uvs_in_unit_square_and_charts_disjoint(method):
+    poly = _l_room()
+    v, f, _, part = extruded_shell_mesh(poly, 0.0, 2.4)
+    p = ShellTextureParams(uv_method=method, texel_m=0.02)
+    atlas = make_atlas(v, f, part, p)
+    assert atlas.uv.min() >= 0.0 and atlas.uv.max() <= 1.0
+    assert len(atlas.faces) == len(f) and np.array_equal(atlas.face_part, part)
+    ras = rasterise_atlas(atlas)
+    # every face keeps its 3-D points: the texel points lie on their part's plane
+    P = ras["points"]
+    assert np.allclose(P[ras["part"] == len(poly), 2], 0.0) and np.allclose(P[ras["part"] == len(poly) + 1, 2], 2.4)
+    m = atlas_metrics(atlas)
+    area = 2 * abs(0.5 * np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])) \
+        + 2.4 * np.sum(np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1))
+    assert len(P) * atlas.texel_m ** 2 == pytest.approx(area, rel=0.05)
+    if method == "planar":
+        assert m["charts"] == len(poly) + 2 and m["flat_seams"] == 0
+        assert m["stretch_max"] == pytest.approx(1.0) and m["density_spread"] == pytest.approx(1.0)
+        assert atlas.width == atlas.height and atlas.texel_m == 0.02
+        # Appendix A: the charts' boxes (with their margins) do not overlap
+        occ = np.zeros((atlas.height, atlas.width), int)
+        for c in atlas.charts:
+            occ[c["y"]:c["y"] + c["h"], c["x"]:c["x"] + c["w"]] += 1
+        assert occ.max() == 1
+        # texels of different charts are at least two margins apart
+        from scipy.ndimage import distance_transform_edt
+        for c in np.unique(ras["chart"]):
+            mine = np.zeros(occ.shape, bool)
+            mine[ras["rows"][ras["chart"] == c], ras["cols"][ras["chart"] == c]] = True
+            others = (ras["face"] >= 0) & ~mine
+            assert distance_transform_edt(~mine)[others].min() >= 2 * p.margin_px
+    else:
+        assert m["stretch_max"] < 1.05
+
+
+def test_texel_cap_grows_the_texel():
+    poly = _l_room()
+    v, f, _, part = extruded_shell_mesh(poly, 0.0, 2.4)
+    atlas = make_atlas(v, f, part, ShellTextureParams(texel_m=0.005, max_size=512))
+    assert atlas.width <= 512 and atlas.texel_m > 0.005
+
+
+def test_view_resolution_is_eq_3_15_on_the_ceiling():
+    from quake_addon.recon.ceiling_lights import ceiling_resolution
+    s = np.array([1.0, 2.0, 1.0])
+    p = np.array([[0.3, 1.0, 2.4], [2.0, 3.5, 2.4], [1.0, 2.0, 2.4]])
+    r = view_resolution(s, p, np.tile([0, 0, -1.0], (3, 1)), 512)
+    assert np.allclose(r, ceiling_resolution(s, p, 512))
+    assert np.isinf(view_resolution(s, p[:1], np.array([[0, 0, 1.0]]), 512)).all()   # facing away
+
+
+def test_exposure_gains_recover_ratios():
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.1, 1.0, 5000)
+    true = np.array([1.0, 2.0, 0.5])
+    vals = [base * g * rng.lognormal(0, 0.02, base.size) for g in true]
+    good = [np.ones(base.size, bool), base > 0.3, base < 0.8]
+    g = exposure_gains(vals, good)
+    assert np.allclose(g / g[0], true / true[0], rtol=0.02)
+
+
+def test_grabcut_refine_and_telea_fill():
+    rng = np.random.default_rng(1)
+    img = np.clip(rng.normal(150, 4, (120, 160, 3)), 0, 255).astype(np.uint8)
+    img[40:80, 50:100] = (40, 60, 200)                          # a blue "box" image on a grey floor
+    truth = np.zeros((120, 160), bool)
+    truth[40:80, 50:100] = True
+    laser = np.zeros_like(truth)
+    laser[44:80, 54:100] = True                                  # the laser mask, 4 px off
+    dom = np.ones_like(truth)
+    p = InpaintParams(band_m=0.08, dilate_m=0.0)
+    ref = grabcut_refine(img, laser, dom, p, 0.01)
+    assert (ref ^ truth).sum() < 0.3 * (laser ^ truth).sum()
+    out, final, _ = refine_and_inpaint(img, laser, np.zeros_like(truth), dom, p, 0.01)
+    assert final[truth].all()
+    assert np.abs(out[truth].astype(float) - 150).max() < 25    # filled with the floor's grey
+
+
+# ------------------------------------------------------------------------------------------ the room
+def test_texture_shape_and_masks(textured, tmp_path):
+    st = textured["st"]
+    H, W = st.texture.shape[:2]
+    assert st.texture.dtype == np.uint8 and st.texture.shape[2] == 3
+    assert st.uv.min() >= 0 and st.uv.max() <= 1 and len(st.uv) == len(st.vertices)
+    for a in (st.part, st.source, st.invalid_laser, st.invalid_grabcut, st.inpainted, st.alpha_beta):
+        assert a.shape == (H, W)
+    assert set(np.unique(st.source)) <= {-1, 0, 1, 2}
+    m = st.metrics
+    assert m["texels"] == len(st.points) and m["seconds"] > 0 and 0 < m["invalid_fraction"] < 0.5
+    assert m["unseen_fraction"] < 0.01
+    assert 0.0 < m["inpainted_fraction_walls"] < 0.2
+    assert m["inpainted_fraction_ceiling"] == 0.0
+    assert any("invalid" in line for line in textured["lines"])
+    png = tmp_path / "plot.png"
+    plot_shell(st, png)
+    assert png.read_bytes()[:4] == b"\x89PNG" and png.stat().st_size > 20_000
+    tex = tmp_path / "tex.png"
+    write_texture_png(st, tex)
+    import cv2
+    back = cv2.imread(str(tex))[:, :, ::-1]
+    assert np.array_equal(back, st.texture)
+
+
+def test_wall_and_floor_colours_match_materials(textured):
+    st, tr = textured["st"], textured["truth"]
+    k = fit_exposure(st, tr, range(st.n_walls + 1))
+    c = _srgb_decode(st.texture[st.rows, st.cols])
+    pred = k * tr["albedo"] * tr["E"] / math.pi
+    ref = tr["free"] & tr["hit_shell"] & ~tr["source_furniture"] & ~tr["inpainted"]
+    for name, sel in (("floor", tr["part"] == st.floor_part), ("walls", tr["part"] < st.n_walls)):
+        s = sel & ref
+        ratio = np.median(c[s], axis=0) / np.median(pred[s], axis=0)
+        assert np.all(np.abs(ratio - 1) < 0.12), (name, ratio)
+        # and per texel: CIELAB difference to the expected colour
+        d = np.linalg.norm(_lab(c[s]) - _lab(pred[s]), axis=1)
+        assert np.median(d) < 6, (name, np.median(d))
+
+
+def test_floor_under_the_desk_invalid_and_inpainted(textured):
+    st, tr, room = textured["st"], textured["truth"], textured["room"]
+    fl = tr["part"] == st.floor_part
+    desk = room.object_by_id("desk_1")
+    lo, hi = desk.world_bounds()
+    q = tr["q"]
+    under = (fl & (q[:, 0] > lo[0] + 0.05) & (q[:, 0] < hi[0] - 0.05) & (q[:, 1] > lo[1] + 0.05)
+             & (q[:, 1] < hi[1] - 0.05))
+    assert under.sum() > 1000
+    assert st.invalid_laser[st.rows[under], st.cols[under]].mean() > 0.9
+    assert tr["inpainted"][under].mean() > 0.95
+    k = fit_exposure(st, tr, [st.floor_part])
+    m = part_measure(st, tr, room, k)
+    assert m["colour_raw_near"] > 0.05                            # the raw projection does show furniture
+    # no more furniture colour left than the measure finds on floor far from any furniture (its noise)
+    assert m["colour_final_near"] < 0.03 and m["colour_final"] < m["colour_reference"] + 0.01
+    assert m["geometric_kept"] < 0.005
+
+
+def test_box_image_removed_from_the_floor(textured):
+    st, tr = textured["st"], textured["truth"]
+    box = textured["room"].object_by_id("box_1")
+    lo, hi = box.world_bounds()
+    q = tr["q"]
+    fl = tr["part"] == st.floor_part
+    around = fl & tr["free"] & (q[:, 0] > lo[0] - 0.6) & (q[:, 0] < hi[0] + 0.6) & (q[:, 1] > lo[1] - 0.6) \
+        & (q[:, 1] < hi[1] + 0.6)
+    shows_box = np.zeros(len(q), bool)
+    # texels whose colour (before inpainting) came from a ray that meets the box
+    shows_box[around] = tr["source_furniture"][around]
+    assert shows_box.sum() > 200                                  # the projection painted the box there
+    assert tr["inpainted"][shows_box].mean() > 0.97
+    furn = [tuple(p.material.rgb) for p in box.parts]
+    k = fit_exposure(st, tr, [st.floor_part])
+    col, _ = furniture_colour(st.texture[st.rows[around], st.cols[around]], tr["albedo"][around], tr["E"][around],
+                              tr["E_open"][around], k, furn, tau=12.0)
+    assert col.mean() < 0.03
+
+
+def test_walls_behind_furniture_inpainted_only_with_the_option(textured, tiny3):
+    """The desk stands against a wall: its image on the wall behind it is removed with
+    ``inpaint.walls`` (default) and kept without (the thesis)."""
+    import dataclasses
+    st, tr, room = textured["st"], textured["truth"], textured["room"]
+    walls = range(st.n_walls)
+    k = fit_exposure(st, tr, walls)
+    on = part_measure(st, tr, room, k, walls)
+    assert on["occluded_texels"] > 2000
+    assert on["occluded_colour_raw"] > 0.2 and on["occluded_colour_final"] < min(0.15, on["occluded_colour_raw"] / 3)
+    assert on["colour_final"] < on["colour_reference"] + 0.01
+    scans = textured["scans"]
+    p = ShellTextureParams()
+    off = texture_shell(scans, textured["poses"], textured["polygon"], textured["height"],
+                        dataclasses.replace(p, inpaint=dataclasses.replace(p.inpaint, walls=False)))
+    assert off.metrics["inpainted_fraction_walls"] == 0.0
+    assert np.array_equal(off.texture[st.part == st.floor_part], st.texture[st.part == st.floor_part])
+    wall = np.isin(tr["part"], list(walls))
+    assert np.array_equal(off.texture[st.rows[wall], st.cols[wall]], off.texture_raw[st.rows[wall], st.cols[wall]])
