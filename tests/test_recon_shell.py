@@ -24,9 +24,10 @@ from session_fixtures import session_cache_root
 from quake_addon.geometry import apply_transform, transform_normals
 from quake_addon.recon.floor_inpainting import InpaintParams, grabcut_refine, refine_and_inpaint
 from quake_addon.recon.inputs import load_scan_inputs
-from quake_addon.recon.shell_texture import (ShellTextureParams, _skyline_pack, atlas_metrics, exposure_gains,
-                                             make_atlas, planar_charts, plot_shell, rasterise_atlas, texture_shell,
-                                             view_resolution, write_texture_png)
+from quake_addon.recon.panorama_views import exposure_gains, view_resolution
+from quake_addon.recon.shell_texture import (ShellTextureParams, _skyline_pack, atlas_metrics, make_atlas,
+                                             planar_charts, plot_shell, rasterise_atlas, texture_shell,
+                                             write_texture_png)
 from quake_addon.scene_model.shell import extruded_shell_mesh
 
 SRGB_TO_XYZ = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])

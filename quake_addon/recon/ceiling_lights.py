@@ -75,7 +75,8 @@ What this module does (:func:`detect_lights`):
 
 Parameters (:class:`LightParams`, defaults in brackets):
 
-- mode and grid: ``composite`` [True], ``texel_m`` [0.01], ``margin_m`` [0.05];
+- mode and grid: ``composite`` [True], ``texel_m`` [0.02: lamps are tens of centimetres across; 1 cm
+  took three times as long for the same lights], ``margin_m`` [0.05];
 - laser test: ``laser_check`` [True], ``ceiling_tol_m`` [0.12], ``visibility_tol_m`` [0.04],
   ``wall_normal_z`` [0.5], ``wall_band_m`` [0.3], ``depth_height`` [512];
 - surface and compositing: ``surface_from_laser`` [True], ``height_cell_m`` [0.02],
@@ -105,6 +106,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ..geometry import apply_transform, invert_transform, points_in_polygon, signed_distance_to_polygon
+from .panorama_views import exposure_gains, view_resolution
 
 __all__ = ["LightParams", "LightDetection", "detect_lights", "plot_lights", "ceiling_resolution"]
 
@@ -115,7 +117,7 @@ REASONS = ("laser", "small", "large", "margin", "thin", "shape")
 @dataclasses.dataclass(frozen=True)
 class LightParams:
     composite: bool = True
-    texel_m: float = 0.01
+    texel_m: float = 0.02
     margin_m: float = 0.05
     laser_check: bool = True
     ceiling_tol_m: float = 0.12
@@ -208,18 +210,10 @@ def _say(progress, line: str) -> None:
 
 
 def ceiling_resolution(centre_room, points_room, panorama_height: int) -> np.ndarray:
-    """Eq. 3.15 times the panorama's radians per pixel: metres of ceiling per pixel at ``points_room``.
-
-    ∂L/∂θ = ‖s − p‖ / (((s − p) / ‖s − p‖) · n) with n = (0, 0, −1) is ‖s − p‖² / (p_z − s_z);
-    ``inf`` where the point is not above the centre.
-    """
-    s = np.asarray(centre_room, dtype=np.float64)
+    """Eq. 3.15 times the panorama's radians per pixel: metres of ceiling per pixel at ``points_room``
+    (the ceiling's normal (0, 0, −1); ``inf`` where the point is not above the centre)."""
     p = np.asarray(points_room, dtype=np.float64)
-    d2 = np.sum((p - s) ** 2, axis=-1)
-    dz = p[..., 2] - s[2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        res = np.where(dz > 1e-6, d2 / dz, np.inf)
-    return res * (math.pi / panorama_height)
+    return view_resolution(centre_room, p, np.broadcast_to([0.0, 0.0, -1.0], p.shape), panorama_height)
 
 
 def _grid(polygon: np.ndarray, texel: float):
@@ -324,37 +318,9 @@ def _scan_view(scan, T, P_room, polygon, z_max, params: LightParams, need_laser:
 
 def _gains(views: list, inner: np.ndarray) -> np.ndarray:
     """Per-scan luminance gains that make the panoramas agree on the ceiling (see the module doc)."""
-    n = len(views)
-    lum = [np.maximum(v["rgb"] @ LUMA, 1e-6) for v in views]
-    good = [v["covered"] & ~v["sat"] & v["laser"] & inner for v in views]
-    own = np.zeros(n)
-    for k in range(n):
-        sel = good[k] if good[k].sum() >= 100 else (views[k]["covered"] & inner)
-        own[k] = math.log(float(np.median(lum[k][sel]))) if sel.any() else 0.0
-    rows, rhs, w = [], [], []
-    prior_w = 1e-3
-    for k in range(n):
-        r = np.zeros(n)
-        r[k] = 1.0
-        rows.append(r)
-        rhs.append(own[k])
-        w.append(prior_w)
-    for i in range(n):
-        for j in range(i + 1, n):
-            common = good[i] & good[j]
-            m = int(common.sum())
-            if m < 500:
-                continue
-            ratio = float(np.median(np.log(lum[i][common]) - np.log(lum[j][common])))
-            r = np.zeros(n)
-            r[i], r[j] = 1.0, -1.0
-            rows.append(r)
-            rhs.append(ratio)
-            w.append(1.0)
-    A = np.array(rows) * np.sqrt(w)[:, None]
-    b = np.array(rhs) * np.sqrt(w)
-    log_g = np.linalg.lstsq(A, b, rcond=None)[0]
-    return np.exp(log_g)
+    return exposure_gains([v["rgb"] @ LUMA for v in views],
+                          [v["covered"] & ~v["sat"] & v["laser"] & inner for v in views],
+                          fallback=[v["covered"] & inner for v in views])
 
 
 def _blob_geometry(rr: np.ndarray, cc: np.ndarray, texel: float, lo) -> dict:

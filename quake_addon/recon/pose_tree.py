@@ -47,7 +47,7 @@ __all__ = ["PoseTreeParams", "EdgeResult", "prim_tree", "tree_order", "compose_t
 
 @dataclasses.dataclass(frozen=True)
 class PoseTreeParams:
-    icp_scales: tuple = ((0.25, 1.0), (0.10, 0.40), (0.05, 0.15), (0.03, 0.06))
+    icp_scales: tuple = ((0.25, 1.0), (0.10, 0.40), (0.05, 0.10))
     hypothesis_scales: int = 2
     hypothesis_distance_m: float = 0.05
     hypothesis_margin: float = 0.01
