@@ -250,7 +250,8 @@ def cmd_reconstruct(args) -> int:
                 "frame": lambda: f"{m.get('vertices')} vertices, {m.get('area_m2')} m², height {m.get('height_m')} m",
                 "lights": lambda: f"{m.get('lights_found')} lights",
                 "shell": lambda: f"texture {m.get('texture_width')} x {m.get('texture_height')}, "
-                                 f"{100 * m.get('inpainted_fraction', 0):.1f} % inpainted"}[name]()
+                                 f"{100 * m.get('inpainted_fraction', 0):.1f} % inpainted",
+                "objects": lambda: f"{m.get('objects')} objects"}[name]()
         state = "unchanged, reused" if st.get("reused") else f"{st.get('seconds', 0):.1f} s"
         lines.append(f"  {name}: {what} ({state})")
     for scan, why in res["stages"]["align"].get("suspicious", {}).items():

@@ -90,7 +90,7 @@ def models(scans):
     out = {}
     for k, (p, n, c, patches) in scans.items():
         t = time.perf_counter()
-        out[k] = make_object_model(p, n, c, patches)
+        out[k] = make_object_model(p, n, c, patches, ObjectParams(collider_method="convex"))   # both kinds
         TIMES[k] = {"seconds": time.perf_counter() - t, "points": len(p),
                     "triangles_marching_cubes": out[k].metrics["triangles_marching_cubes"],
                     "triangles": out[k].metrics["triangles"], "convex_parts": out[k].metrics["convex_parts"],

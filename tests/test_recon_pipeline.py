@@ -66,14 +66,25 @@ def recon(tiny3, tmp_path_factory):
     return out, summary
 
 
+def _no_timings(d):
+    if isinstance(d, dict):
+        return {k: _no_timings(v) for k, v in d.items() if "seconds" not in k}
+    if isinstance(d, list):
+        return [_no_timings(v) for v in d]
+    return d
+
+
 def _comparable(scene_json: Path) -> dict:
     d = json.loads(scene_json.read_text())
     d["provenance"].pop("created_at")
-    d["room"]["shell_mesh"] = d["room"]["shell_mesh"].split("_")[0]      # named by a hash of its content
     for st in d["provenance"]["stages"]:
         st["inputs"] = [i.split(":")[0] for i in st["inputs"]]          # scan names, not paths
-        st["metrics"].pop("seconds", None)
-    return d
+    # file names carry hashes of their inputs: the paths' folder parts differ, not the contents
+    d["room"]["shell_mesh"] = d["room"]["shell_mesh"].split("_")[0]
+    d["room"]["shell_texture"] = d["room"]["shell_texture"].split("_")[0]
+    for o in d["objects"]:
+        o["mesh"], o["texture"] = Path(o["mesh"]).name, Path(o["texture"]).name
+    return _no_timings(d)
 
 
 def test_reconstruction_is_truth_blind(tiny3, recon, tmp_path):
@@ -122,7 +133,6 @@ def test_the_pipeline_source_never_names_the_truth():
 def test_scene_model_is_valid_and_close_to_the_truth(tiny3, recon):
     out, summary = recon
     model = load_scene_model(out)
-    assert model.objects == []
     assert len(model.room.frame) == 4
     assert {s.id for s in model.scan_spots} == {"spot_00", "spot_01", "spot_02"}
     v, f = read_mesh(out, model.room.shell_mesh)
@@ -137,11 +147,28 @@ def test_scene_model_is_valid_and_close_to_the_truth(tiny3, recon):
     assert abs(err["frame"]["height_error_m"]) < 0.01
     assert err["frame"]["iou"] > 0.98
     assert err["lights"]["precision"] == 1.0 and err["lights"]["recall"] == 1.0
+    # the desk, the vase on it and the box: found, none fused or split (3-D box IoU >= 0.25)
+    objects = evaluation.scene_errors(model, tiny3[1], tiny3[0] / "room.json", out)["objects"]
+    assert objects["iou0.25"]["precision"] == 1.0 and objects["iou0.25"]["recall"] == 1.0
+    assert {t for _, t, _ in objects["iou0.25"]["matches"]} == {"desk_1", "vase_1", "box_1"}
+    assert not objects["fused"] and not objects["split"]
+    vase = next(o for o, t, _ in objects["iou0.25"]["matches"] if t == "vase_1")
+    desk = next(o for o, t, _ in objects["iou0.25"]["matches"] if t == "desk_1")
+    assert model.object_by_id(vase).extras["reconstruction"]["support"] == desk
+    for o in model.objects:
+        assert (out / o.mesh).exists() and (out / o.texture).exists() and o.effective_mass > 0
+    # the meshes open in trimesh and open3d as they are (Blender: test_quake_build_runs_...)
+    import open3d as o3d
+    import trimesh
+    for rel in [model.room.shell_mesh] + [o.mesh for o in model.objects]:
+        assert len(trimesh.load(out / rel, force="mesh").faces) > 0, rel
+        assert len(o3d.io.read_triangle_mesh(str(out / rel)).triangles) > 0, rel
     light = model.lights[0]
     assert light.type == "point" and 2.3 < light.position[2] < 2.4     # a few cm below the ceiling
     # provenance: each stage with its parameters and metrics
     names = [s.name for s in model.provenance.stages]
-    assert names == ["alignment", "room_frame", "ceiling_lights", "shell_texture"]
+    assert names == ["alignment", "room_frame", "ceiling_lights", "shell_texture", "patch_extraction",
+                     "stability_linking", "object_models"]
     assert model.room.shell_texture and (out / model.room.shell_texture).stat().st_size > 10_000
     assert model.provenance.stages[0].parameters["similarity"]["k_rot"] == 60
     for p in ("similarity.png", "pose_tree.png", "merged_cloud.png", "room_frame.png", "lights.png", "shell.png"):
@@ -210,5 +237,6 @@ def test_quake_build_runs_on_the_reconstructed_scene(recon, tmp_path):
                        env=dict(__import__("os").environ, BLENDER_USER_RESOURCES=str(tmp_path / "bu")))
     assert r.returncode == 0, r.stderr[-4000:]
     summary = json.loads((exp / "summary.json").read_text())
-    assert summary["objects"] == [] and summary["rest_ok"]
+    assert len(summary["objects"]) == 3
+    assert summary["rest_ok"] and summary["rest_max_displacement_mm"] < 1.0     # every object rests
     assert (exp / "experience.glb").stat().st_size > 1000

@@ -8,4 +8,4 @@ Writes a scene model (``quake_addon.scene_model``).
 
 #: The reconstruction stages in order (``quake reconstruct --until``); defined here, without
 #: importing the stages themselves, so the command line can list them cheaply.
-STAGES = ("align", "frame", "lights", "shell")
+STAGES = ("align", "frame", "lights", "shell", "objects")

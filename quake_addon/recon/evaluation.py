@@ -24,7 +24,7 @@ import numpy as np
 from ..geometry import apply_transform, invert_transform, rigid_transform, rotation_angle
 
 __all__ = ["true_spot_poses", "frame_alignment", "pose_errors", "world_points", "true_lights", "light_precision_recall",
-           "frame_errors", "scene_errors"]
+           "frame_errors", "scene_errors", "box_iou_3d", "object_errors"]
 
 
 def true_spot_poses(clouds_dir) -> dict[str, np.ndarray]:
@@ -182,11 +182,12 @@ def frame_errors(polygon, z_min: float, z_max: float, X: np.ndarray, spec) -> di
             "height_error_m": (z_max - z_min) - float(spec.height)}
 
 
-def scene_errors(model, clouds_dir, room_json) -> dict:
-    """A reconstructed scene model against the truth: scan poses, room frame, lights.
+def scene_errors(model, clouds_dir, room_json, scene_dir=None) -> dict:
+    """A reconstructed scene model against the truth: scan poses, room frame, lights, objects.
 
     ``clouds_dir``: the preprocessing output it was built from (true poses beside the clouds),
-    ``room_json``: the session's room spec.
+    ``room_json``: the session's room spec; ``scene_dir``: the model's folder (object meshes are
+    read from it; without it the objects' colliders are measured).
     """
     from ..scanner.world import load_room_spec
     est = {s.id: s.pose.matrix() for s in model.scan_spots}
@@ -197,4 +198,74 @@ def scene_errors(model, clouds_dir, room_json) -> dict:
     frame = frame_errors(model.room.frame, model.room.z_min, model.room.z_max, X, spec)
     det = world_points(X, np.array([li.position for li in model.lights], dtype=np.float64).reshape(-1, 3))
     lights = light_precision_recall(det[:, :2], true_lights(room_json))
-    return {"poses": poses, "frame": frame, "lights": lights}
+    out = {"poses": poses, "frame": frame, "lights": lights}
+    if model.objects:
+        out["objects"] = object_errors(model, X, room_json, scene_dir)
+    return out
+
+
+# -------------------------------------------------------------------------------- objects
+def box_iou_3d(lo_a, hi_a, lo_b, hi_b) -> float:
+    """Intersection over union of two axis-aligned boxes."""
+    lo = np.maximum(lo_a, lo_b)
+    hi = np.minimum(hi_a, hi_b)
+    inter = float(np.prod(np.clip(hi - lo, 0.0, None)))
+    va, vb = float(np.prod(np.asarray(hi_a) - lo_a)), float(np.prod(np.asarray(hi_b) - lo_b))
+    return inter / (va + vb - inter) if va + vb - inter > 0 else 0.0
+
+
+def _overlap(lo_a, hi_a, lo_b, hi_b) -> float:
+    return float(np.prod(np.clip(np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b), 0.0, None)))
+
+
+def object_errors(model, X: np.ndarray, room_json, scene_dir=None, thresholds=(0.25, 0.5)) -> dict:
+    """Reconstructed objects against the room's true objects, by 3-D box IoU (ScanNet-style).
+
+    Boxes: axis-aligned in the world, of the reconstructed mesh (moved by its pose and ``X``) and of
+    the true object.  Per threshold: greedy one-to-one matching by IoU, precision and recall.
+    ``fused``: reconstructed objects holding at least half of each of two or more true objects
+    standing on the floor (two pieces of furniture made one); ``split``: true objects holding at
+    least half of each of two or more reconstructed objects whose best-IoU true object they are.
+    """
+    from ..scanner.world import build_room, load_room_spec
+    from ..scene_model import read_mesh
+    room = build_room(load_room_spec(room_json))
+    rec = []
+    for o in model.objects:
+        pts = o.pose.apply(read_mesh(scene_dir, o.mesh)[0]) if scene_dir is not None else o.world_points()
+        w = world_points(X, pts)
+        rec.append((o.id, w.min(axis=0), w.max(axis=0)))
+    true = [(t.id, *t.world_bounds(), t.support) for t in room.objects]
+    iou = np.array([[box_iou_3d(a[1], a[2], b[1], b[2]) for b in true] for a in rec]).reshape(len(rec), len(true))
+    out = {"reconstructed": len(rec), "true": len(true)}
+    for th in thresholds:
+        pairs = sorted(((iou[i, j], i, j) for i in range(len(rec)) for j in range(len(true)) if iou[i, j] >= th),
+                       reverse=True)
+        used_r, used_t, matches = set(), set(), []
+        for v, i, j in pairs:
+            if i in used_r or j in used_t:
+                continue
+            used_r.add(i)
+            used_t.add(j)
+            matches.append((rec[i][0], true[j][0], round(float(v), 3)))
+        out[f"iou{th:g}"] = {"precision": len(matches) / len(rec) if rec else 1.0,
+                             "recall": len(matches) / len(true) if true else 1.0, "matches": matches,
+                             "missed": [true[j][0] for j in range(len(true)) if j not in used_t],
+                             "extra": [rec[i][0] for i in range(len(rec)) if i not in used_r]}
+    fused, split = [], []
+    for i, (rid, lo, hi) in enumerate(rec):
+        held = [t[0] for t in true if t[3] is None and _overlap(lo, hi, t[1], t[2]) >= 0.5 * np.prod(t[2] - t[1])]
+        if len(held) >= 2:
+            fused.append((rid, held))
+    best_true = {i: int(np.argmax(iou[i])) if len(true) else -1 for i in range(len(rec))}
+    for j, (tid, lo, hi, _) in enumerate(true):
+        # reconstructed objects mostly inside this one and closest to it (not a vase on its shelf
+        # that was found as itself)
+        parts = [r[0] for i, r in enumerate(rec) if best_true[i] == j
+                 and _overlap(lo, hi, r[1], r[2]) >= 0.5 * np.prod(r[2] - r[1])]
+        if len(parts) >= 2:
+            split.append((tid, parts))
+    out["fused"], out["split"] = fused, split
+    out["iou"] = {rec[i][0]: {true[j][0]: round(float(iou[i, j]), 3) for j in range(len(true)) if iou[i, j] > 0.05}
+                  for i in range(len(rec))}
+    return out

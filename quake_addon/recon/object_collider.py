@@ -66,8 +66,12 @@ several-fold), ``merge_tolerance`` = 0.05 (joint-hull excess allowed when mergin
 
 :class:`ObjectParams`: ``mesh`` (:class:`~.object_mesh.MeshParams`), ``texture``
 (:class:`~.object_texture.TextureParams`), ``collider``, ``mass``, ``friction`` = 0.5,
-``restitution`` = 0.15, ``collider_method`` = "convex" (what :func:`write_object` writes;
-"aabb_union" for the thesis' boxes).
+``restitution`` = 0.15, ``sample_m`` = 0.005 (the mesh and the texture are made from the points
+averaged on this grid; 0 = every point), ``collider_method`` = "aabb_union" (what :func:`write_object` writes, and
+the only one computed; "convex" for the CoACD parts).  The default is chosen by the 10 s rest
+check in Blender on the tiny room's reconstruction (``scripts/bench_recon.py`` repeats it): the
+thesis' boxes rest to 0.002 mm, while with the CoACD parts a box seated on the floor tipped 40°
+while settling and the worst object still moved 9.6 mm afterwards.
 
 API
 ---
@@ -92,6 +96,7 @@ from ..scene_model import (ID_PATTERN, BoxCollider, ConvexHullCollider, Pose, Sc
                            write_texture)
 from .object_mesh import MeshParams, ObjectFrame, object_frame, reconstruct_mesh, simplify_mesh
 from .object_texture import TextureParams, make_texture
+from .pose_invariant_similarity import downsample
 
 __all__ = ["ColliderParams", "MassParams", "ObjectParams", "ObjectModel", "aabb_union",
            "convex_decomposition", "estimate_mass", "make_object_model", "write_object",
@@ -156,7 +161,8 @@ class ObjectParams:
     mass: MassParams = field(default_factory=MassParams)
     friction: float = 0.5
     restitution: float = 0.15
-    collider_method: str = "convex"
+    collider_method: str = "aabb_union"
+    sample_m: float = 0.005
 
     def __post_init__(self):
         if self.collider_method not in COLLIDER_METHODS:
@@ -196,7 +202,7 @@ class ObjectModel:
     reference_volume: float
     friction: float
     restitution: float
-    collider_method: str = "convex"
+    collider_method: str = "aabb_union"
     metrics: dict = field(default_factory=dict)
 
     @property
@@ -396,18 +402,32 @@ def make_object_model(points, normals, colours, patches: Sequence = (),
     n = None if normals is None else np.asarray(normals, np.float64)
     if n is not None and n.shape != p.shape:
         raise ValueError(f"normals must be (N, 3) like the points, got {n.shape}")
-    frame = object_frame(p, params.mesh)
+    # the mesh and the texture from the points averaged on a ``sample_m`` grid: overlapping scans
+    # repeat every surface many times over, the kernels (σ = 2 cm) cannot tell, and the cost is linear
+    # in the points (the boxes of the AABB union still come from every point); the object's frame
+    # (origin at its bottom) from the same averaged points, so the mesh stands exactly on z = 0
+    if params.sample_m and n is not None:
+        a_pts, a_nrm, a_col = downsample(p, n, col.astype(np.float64), params.sample_m)
+        a_col = np.clip(np.rint(a_col), 0, 255).astype(np.uint8)
+    else:
+        a_pts, a_nrm, a_col = p, n, col
+    frame = object_frame(a_pts, params.mesh)
     local = frame.to_local(p)
-    local_n = None if n is None else frame.rotate_to_local(n)
+    m_pts, m_col = frame.to_local(a_pts), a_col
+    m_nrm = None if a_nrm is None else frame.rotate_to_local(a_nrm)
     t_frame = time.perf_counter() - t0
 
-    mesh = reconstruct_mesh(local, local_n, params.mesh)
-    tex = make_texture(mesh.vertices, mesh.faces, local, col, params.texture)
+    mesh = reconstruct_mesh(m_pts, m_nrm, params.mesh)
+    tex = make_texture(mesh.vertices, mesh.faces, m_pts, m_col, params.texture)
 
     t1 = time.perf_counter()
     boxes = aabb_union(local, patches, params.collider)
     t_aabb = time.perf_counter() - t1
-    hulls, hull_info = convex_decomposition(mesh.vertices, mesh.faces, params.collider)
+    # the convex decomposition only when it is the collider written (CoACD takes seconds per object)
+    if params.collider_method == "convex":
+        hulls, hull_info = convex_decomposition(mesh.vertices, mesh.faces, params.collider)
+    else:
+        hulls, hull_info = [], {"method": "not computed", "seconds": 0.0}
     colliders = {"aabb_union": boxes, "convex": hulls}
     mass, density, size_class, ref = estimate_mass(
         mesh.vertices, mesh.faces, colliders[params.collider_method], params.mass,

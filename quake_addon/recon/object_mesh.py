@@ -105,6 +105,8 @@ smallest density, as a fraction of the median, a point is weighted by.
 ``max_triangles`` = 6000, ``min_triangles`` = 800, ``triangles_per_m2`` = 4000.0 -- the triangle
 budget (9.).
 ``chunk_points`` = 2048 -- points splatted per vectorised chunk (memory ~ chunk x 13^3 x 16 bytes).
+``max_grid_cells`` = 400 000 -- the grid is coarsened for large objects so it holds at most this
+many voxels (a desk pair at σ/2 would take 1.2 M; time and memory grow with the voxels).
 
 API
 ---
@@ -118,6 +120,7 @@ ObjectMesh`` (points and normals in object space): vertices, faces, vertex norma
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -160,6 +163,7 @@ class MeshParams:
     min_triangles: int = 800
     triangles_per_m2: float = 4000.0
     chunk_points: int = 2048
+    max_grid_cells: int = 400_000
 
     def __post_init__(self):
         for name in ("sigma_m", "cutoff_sigmas", "voxel_sigmas", "carve_max_m", "triangles_per_m2"):
@@ -620,6 +624,12 @@ def reconstruct_mesh(points, normals=None, params: MeshParams = MeshParams()) ->
     if p.ndim != 2 or p.shape[1] != 3 or len(p) < 4:
         raise ValueError(f"an object needs at least 4 points (N, 3), got shape {p.shape}")
     bottom = object_bottom(p, params)
+    # a coarser grid for large objects: at most ``max_grid_cells`` voxels (time and memory are linear
+    # in them; a 2.4 m desk pair at σ/2 would be 1.2 M)
+    ext = np.ptp(p, axis=0) + 2 * (params.cutoff_m + params.voxel_m)
+    h_cap = float(np.prod(ext) / params.max_grid_cells) ** (1.0 / 3.0)
+    if h_cap > params.voxel_m:
+        params = dataclasses.replace(params, voxel_sigmas=h_cap / params.sigma_m)
     h = params.voxel_m
     pad = params.cutoff_m + 2 * h
     # Put a voxel layer exactly on the bottom so that zeroing below it cuts the field there.

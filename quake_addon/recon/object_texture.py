@@ -207,7 +207,7 @@ def make_texture(vertices, faces, points, colours, params: TextureParams = Textu
     tree = cKDTree(p) if tree is None else tree
     k = min(params.k_neighbours, len(p))
     cutoff = params.cutoff_sigmas * params.sigma_m
-    d, idx = tree.query(pos, k=k, distance_upper_bound=cutoff)
+    d, idx = tree.query(pos, k=k, distance_upper_bound=cutoff, workers=-1)
     if k == 1:
         d, idx = d[:, None], idx[:, None]
     valid = np.isfinite(d)
@@ -217,7 +217,7 @@ def make_texture(vertices, faces, points, colours, params: TextureParams = Textu
     rgb = np.einsum("tk,tkc->tc", w, col[idx_safe]) / np.maximum(wsum, 1e-300)[:, None]
     none_near = wsum <= 0
     if none_near.any():
-        _, nn = tree.query(pos[none_near], k=1)
+        _, nn = tree.query(pos[none_near], k=1, workers=-1)
         rgb[none_near] = col[nn]
     image = np.zeros((H, W, 3), np.float64)
     covered = np.zeros((H, W), bool)

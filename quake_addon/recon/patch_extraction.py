@@ -81,6 +81,7 @@ True, ``surface_normal_cos`` = 0.94, ``surface_tolerance_m`` = 0.05, ``surface_m
 from __future__ import annotations
 
 import dataclasses
+import functools
 import heapq
 import time
 from typing import Callable
@@ -93,7 +94,8 @@ from ..scene_model.shell import extruded_shell_mesh
 from .pose_invariant_similarity import downsample
 
 __all__ = ["PatchParams", "Surface", "Patch", "subdivide_mesh", "room_mesh", "deform_room_mesh",
-           "interior_mask", "euclidean_clusters", "horizontal_surfaces", "extract_patches", "scan_patches"]
+           "interior_mask", "euclidean_clusters", "horizontal_surfaces", "extract_patches", "scan_patches",
+           "blind_edge"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,6 +104,7 @@ class PatchParams:
 
     edge_m: float = 0.25
     iterations: int = 30
+    tol: float = 1e-4
     step: float = 0.5
     prior_weight: float = 1.0
     smooth: float = 0.25
@@ -121,6 +124,7 @@ class PatchParams:
     surface_min_area_m2: float = 0.01
     rest_gap_m: float = 0.01
     rest_margin_m: float = 0.02
+    blind_margin_deg: float = 1.0
 
     @classmethod
     def thesis(cls) -> "PatchParams":
@@ -151,6 +155,7 @@ class Patch:
     colours: np.ndarray | None         # (n, 3) uint8
     surfaces: list[Surface] = dataclasses.field(default_factory=list)
     origin: np.ndarray | None = None   # the scanner (sensor origin) in the room frame
+    blind: np.ndarray | None = None    # (n,) bool: at the lower edge of the scanner's field of view
 
     @property
     def key(self) -> tuple[str, int]:
@@ -225,9 +230,17 @@ def subdivide_mesh(vertices, faces, edge_m: float, face_part=None):
 
 def room_mesh(polygon, height: float, edge_m: float = 0.25):
     """The room frame as a refined triangle mesh seen from inside: ``(vertices, faces, part)`` with
-    part 0 = walls, 1 = floor, 2 = ceiling."""
-    poly = np.asarray(polygon, dtype=np.float64)
-    v, f, _, fp = extruded_shell_mesh(poly, 0.0, float(height))
+    part 0 = walls, 1 = floor, 2 = ceiling.  The same frame gives the same mesh for every scan: it
+    is made once (cached by the frame's bytes) and copied."""
+    poly = np.ascontiguousarray(polygon, dtype=np.float64)
+    v, f, part = _room_mesh_cached(poly.tobytes(), poly.shape, float(height), float(edge_m))
+    return v.copy(), f.copy(), part.copy()
+
+
+@functools.lru_cache(maxsize=8)
+def _room_mesh_cached(poly_bytes: bytes, shape: tuple, height: float, edge_m: float):
+    poly = np.frombuffer(poly_bytes, dtype=np.float64).reshape(shape)
+    v, f, _, fp = extruded_shell_mesh(poly, 0.0, height)
     n = len(poly)
     part = np.where(fp == n, 1, np.where(fp == n + 1, 2, 0))
     return subdivide_mesh(v, f, edge_m, part)
@@ -321,9 +334,10 @@ def deform_room_mesh(vertices, faces, points, params: PatchParams = PatchParams(
             Dn = Dn + float(params.smooth) * (A @ Dn - Dn)
             Jn, okn, rn, primn, uvn = evaluate(V0 + Dn)
             if Jn <= J:
+                gain = J - Jn
                 D, J, ok, r, prim, uv = Dn, Jn, okn, rn, primn, uvn
                 history.append(J)
-                accepted = True
+                accepted = gain >= float(params.tol) * history[0]
                 break
             alpha *= 0.5
         if not accepted:
@@ -344,21 +358,33 @@ def interior_mask(points, vertices, faces, part, polygon, height: float,
     """Which points are inside the room, away from its (deformed) boundary (step 2).
 
     ``part`` per face: 0 walls, 1 floor, 2 ceiling (:func:`room_mesh`).  Returns the mask and the
-    counts of the reasons points were rejected (``exterior``, ``boundary``).
+    counts of the reasons points were rejected (``exterior``, ``boundary``).  One closest-point
+    query on the whole mesh decides almost every point (its distance to the nearest part is its
+    distance to the mesh; the distance to any other part is at least that); only points farther
+    from their nearest part than that part's limit but nearer than another part's limit are
+    queried again against that part (the same result as one query per part, a third of the work).
     """
     pts = np.asarray(points, dtype=np.float64)
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     part = np.asarray(part)
-    P32 = pts.astype(np.float32)
     exterior = ~points_in_polygon(pts[:, :2], polygon) | (pts[:, 2] < 0.0) | (pts[:, 2] > float(height))
     boundary = np.zeros(len(pts), dtype=bool)
-    for k, limit in enumerate(_boundaries(params)):
-        sel = part == k
-        if not np.any(sel):
-            continue
-        q, _, _ = _closest(v, f[sel], P32)
-        boundary |= np.linalg.norm(pts - q, axis=1) < float(limit)
+    cand = np.flatnonzero(~exterior)
+    limits = np.asarray(_boundaries(params), dtype=np.float64)
+    if len(cand) and len(f):
+        q, prim, _ = _closest(v, f, pts[cand].astype(np.float32))
+        d = np.linalg.norm(pts[cand] - q, axis=1)
+        nearest = part[prim]
+        hit = d < limits[nearest]
+        for k, limit in enumerate(limits):
+            sel = part == k
+            again = np.flatnonzero(~hit & (nearest != k) & (d < limit))
+            if not np.any(sel) or len(again) == 0:
+                continue
+            qk, _, _ = _closest(v, f[sel], pts[cand[again]].astype(np.float32))
+            hit[again[np.linalg.norm(pts[cand[again]] - qk, axis=1) < limit]] = True
+        boundary[cand[hit]] = True
     keep = ~exterior & ~boundary
     return keep, {"exterior": int(np.count_nonzero(exterior)),
                   "boundary": int(np.count_nonzero(boundary & ~exterior))}
@@ -465,7 +491,7 @@ def _resting_cut(points: np.ndarray, surfaces: list[Surface], params: PatchParam
 
 # ------------------------------------------------------------------------------------- patches
 def extract_patches(points, normals, colours, frame_polygon, height: float, params: PatchParams = PatchParams(),
-                    *, scan: str = "", origin=None, info: dict | None = None) -> list[Patch]:
+                    *, scan: str = "", origin=None, blind=None, info: dict | None = None) -> list[Patch]:
     """The patches of one scan (thesis 3.3.5): ``points`` (N, 3), ``normals`` (N, 3, facing the
     scanner), ``colours`` (N, 3) uint8 or None, all in the room frame; ``frame_polygon`` (K, 2) and
     ``height`` of the room frame.  ``info``, when a dict, receives the counts, J per iteration and
@@ -497,7 +523,8 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
         g = idx[sel]
         patches.append(Patch(scan=scan, index=k, points=pts[g], normals=nrm[g],
                              colours=None if colours is None else np.asarray(colours)[g],
-                             origin=None if origin is None else np.asarray(origin, dtype=np.float64).reshape(3)))
+                             origin=None if origin is None else np.asarray(origin, dtype=np.float64).reshape(3),
+                             blind=None if blind is None else np.asarray(blind, dtype=bool)[g]))
     for s, m in zip(surfaces, members):                 # each surface to the patch holding most of it
         lm = lab[m]
         lm = lm[lm >= 0]
@@ -523,5 +550,19 @@ def scan_patches(scan, room_from_base, frame_polygon, height: float, params: Pat
     pts = apply_transform(T, cloud.points)
     nrm = transform_normals(T, np.asarray(cloud.normals, dtype=np.float32))
     origin = apply_transform(T, np.asarray(scan.origin, dtype=np.float64).reshape(1, 3))[0]
+    blind = blind_edge(cloud.points, params.blind_margin_deg) if params.blind_margin_deg > 0 else None
     return extract_patches(pts, nrm, cloud.colors, frame_polygon, height, params, scan=scan.name, origin=origin,
-                           info=info)
+                           blind=blind, info=info)
+
+
+def blind_edge(base_points, margin_deg: float = 1.0, quantile: float = 5e-4) -> np.ndarray:
+    """Which points of a scan (in its own base frame: origin on the rotation axis, Z along it) lie
+    at the lower edge of the scanner's field of view: elevation within ``margin_deg`` of the lowest
+    elevation seen (its ``quantile``: the floor seen all around at the edge of the field of view
+    forms a full ring there, a stray return below it does not move it).  Everything below such a
+    point, at the same plan position, is steeper still and was never seen."""
+    p = np.asarray(base_points, dtype=np.float64)
+    if len(p) == 0:
+        return np.zeros(0, dtype=bool)
+    el = np.degrees(np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1])))
+    return el <= float(np.quantile(el, quantile)) + float(margin_deg)

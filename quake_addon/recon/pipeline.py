@@ -34,6 +34,7 @@ import fcntl
 import hashlib
 import json
 import math
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -43,16 +44,20 @@ import numpy as np
 
 from .. import __version__
 from ..atomic import json_safe, remove_stale_temporaries, write_json_atomic
-from ..geometry import apply_transform, matrix_to_quat
+from ..geometry import apply_transform, convex_hull_2d, matrix_to_quat
 from ..preprocess.point_cloud import PointCloud, write_ply
-from ..scene_model import (Light, Pose, Provenance, Room, ScanSpot, SceneModel, Stage, extruded_shell_mesh,
-                           room_box_colliders, save_scene_model, write_mesh)
+from ..scene_model import (Light, Pose, Provenance, Room, ScanSpot, SceneModel, SceneObject, Stage,
+                           extruded_shell_mesh, room_box_colliders, save_scene_model, write_mesh)
 from . import STAGES, plots
 from .ceiling_lights import LightDetection, LightParams, detect_lights, plot_lights
 from .inputs import ReconError, ScanInput, load_scan_inputs
 from .room_frame import FrameParams, RoomFrame, extract_room_frame, merge_scans
 from .scan_alignment import AlignmentParams, AlignmentResult, align_scans
+from .object_collider import ObjectParams, make_object_model, write_object
+from .object_seating import SeatingParams, add_support_surface, seat_on_support, support_top
+from .patch_extraction import PatchParams, scan_patches
 from .shell_texture import ShellTextureParams, plot_shell, texture_shell, write_texture_png
+from .stability_linking import LinkParams, link_patches
 
 __all__ = ["RECON_VERSION", "STAGES", "ReconParams", "reconstruct", "stderr_progress"]
 
@@ -61,6 +66,7 @@ RECON_VERSION = 1
 TOOL = "quake reconstruct"
 CACHE = "recon"
 PLOTS = "plots"
+OBJECTS = "objects"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +83,10 @@ class ReconParams:
     frame: FrameParams = FrameParams()
     lights: LightParams = LightParams()
     shell: ShellTextureParams = ShellTextureParams()
+    patches: PatchParams = PatchParams()
+    linking: LinkParams = LinkParams.for_patches(PatchParams())
+    objects: ObjectParams = ObjectParams()
+    seating: SeatingParams = SeatingParams()
     room_friction: float = 0.5
     room_restitution: float = 0.1
     collider_thickness_m: float = 0.25
@@ -136,8 +146,8 @@ def _untextured_shell(out: Path, frame: RoomFrame) -> dict:
 
 
 def _write_scene(out: Path, scans: Sequence[ScanInput], align: AlignmentResult, frame: RoomFrame,
-                 lights: LightDetection | None, shell: dict, params: ReconParams, scan_inputs: list[str],
-                 stage_metrics: dict) -> Path:
+                 lights: LightDetection | None, shell: dict, objects: dict | None, params: ReconParams,
+                 scan_inputs: list[str], stage_metrics: dict) -> Path:
     room = Room(frame=frame.polygon, z_min=0.0, z_max=frame.height, shell_mesh=shell["mesh"],
                 shell_texture=shell.get("texture"),
                 colliders=room_box_colliders(frame.polygon, 0.0, frame.height, params.collider_thickness_m),
@@ -164,19 +174,82 @@ def _write_scene(out: Path, scans: Sequence[ScanInput], align: AlignmentResult, 
         stages.append(_stage("ceiling_lights", params.lights, lights.metrics, ["recon/frame.json"]))
     if "shell" in stage_metrics:
         stages.append(_stage("shell_texture", params.shell, stage_metrics["shell"], ["recon/frame.json"]))
+    scene_objects = []
+    if objects is not None:
+        for name, prm in (("patch_extraction", params.patches), ("stability_linking", params.linking),
+                          ("object_models", params.objects)):
+            stages.append(_stage(name, prm, objects["metrics"].get(name, {}), ["recon/frame.json"]))
+        scene_objects = [SceneObject.from_dict(d) for d in objects["objects"]]
     model = SceneModel(room=room, provenance=Provenance.new(TOOL, __version__, stages), lights=light_list,
-                       objects=[], scan_spots=spots,
+                       objects=scene_objects, scan_spots=spots,
                        extras={"reconstruction": {
                            "suspicious_edges": [e for e in align.edges if e.get("flags")],
-                           "merged_cloud": f"{CACHE}/merged_cloud.ply", "plots": f"{PLOTS}/",
-                           "objects": "none yet: object extraction is thesis 3.3.5-3.3.8 (Reconstruction II)"}})
+                           "merged_cloud": f"{CACHE}/merged_cloud.ply", "plots": f"{PLOTS}/"}})
     scene = save_scene_model(model, out)
     named = {rel for _, rel in model.files()}
     for folder, pattern in (("meshes", "room_shell_*"), ("textures", "room_shell_*")):   # no scene names them now
         for old in (out / folder).glob(pattern):
             if f"{folder}/{old.name}" not in named:
                 old.unlink(missing_ok=True)
+    keep = objects["folder"] if objects is not None else None
+    for old in (out / OBJECTS).glob("*"):
+        if old.is_dir() and f"{OBJECTS}/{old.name}" != keep:
+            shutil.rmtree(old, ignore_errors=True)
     return scene
+
+
+def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: ReconParams, say) -> dict:
+    """Thesis 3.3.5 (patches per scan), 3.3.6 (stable clusters of all scans' patches), 3.3.8 (mesh,
+    texture, collider, mass per object), written into ``OBJECTS/<key>/`` (a new folder per result,
+    so the scene in place keeps its files until the new scene.json replaces it)."""
+    t0 = time.perf_counter()
+    patches = []
+    for k, (scan, T) in enumerate(zip(scans, poses)):
+        found = scan_patches(scan, T, frame.polygon, frame.height, params.patches)
+        patches.extend(found)
+        say(f"patches: {scan.name}: {len(found)} ({k + 1}/{len(scans)}, {time.perf_counter() - t0:.1f} s)")
+    t_patches = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    link = link_patches(patches, frame.polygon, frame.height, params.linking, progress=say)
+    t_link = time.perf_counter() - t1
+    folder = f"{OBJECTS}/{key[:12]}"
+    staging = out / folder
+    shutil.rmtree(staging, ignore_errors=True)
+    t2 = time.perf_counter()
+    sizes = {p.key: len(p.points) for p in patches}
+    models = {}
+    for k, obj in enumerate(link.objects):
+        # an object's points are its patches' points, one after the other: index ranges per patch
+        bounds = np.cumsum([0] + [sizes[pk] for pk in obj.patches])
+        per_patch = [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+        models[obj.id] = make_object_model(obj.points, obj.normals, obj.colours, per_patch, params.objects)
+        say(f"objects: {obj.id}: {len(obj.points):,} points, {models[obj.id].triangle_count} triangles "
+            f"({k + 1}/{len(link.objects)}, {time.perf_counter() - t2:.1f} s)")
+    seating = {}
+    # lowest first: a box is then seated on a desk that already stands on the floor, at the height
+    # of the desk's own collider top under the box, and the desk gets a surface there
+    for obj in sorted(link.objects, key=lambda o: o.support_height):
+        height = 0.0
+        if obj.support != "floor" and obj.support in models:
+            footprint = convex_hull_2d(obj.points[:, :2])
+            top = support_top(models[obj.support], footprint, float(obj.points[:, 2].min()))
+            height = obj.support_height if top is None else top
+            add_support_surface(models[obj.support], footprint, height, params.seating)
+        seating[obj.id] = seat_on_support(models[obj.id], height, params.seating)
+    written = []
+    for k, obj in enumerate(link.objects):
+        model = models[obj.id]
+        so = write_object(staging, obj.id, model, name=f"object {k + 1}",
+                          source_patches=[f"{scan}:{index}" for scan, index in obj.patches])
+        so.mesh, so.texture = f"{folder}/{so.mesh}", (f"{folder}/{so.texture}" if so.texture else None)
+        so.extras.setdefault("reconstruction", {}).update(support=obj.support, seating=seating[obj.id])
+        written.append(so.to_dict())
+    t_models = time.perf_counter() - t2
+    metrics = {"patch_extraction": {"patches": len(patches), "scans": len(scans), "seconds": round(t_patches, 3)},
+               "stability_linking": dict(link.metrics, seconds=round(t_link, 3)),
+               "object_models": {"objects": len(written), "seconds": round(t_models, 3)}}
+    return {"folder": folder, "objects": written, "metrics": metrics,
+            "dropped_patches": [f"{s}:{i}" for s, i in link.dropped]}
 
 
 # ---------------------------------------------------------------------------------- the stages
@@ -204,7 +277,7 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
     input_key = _key([(s.name, s.key) for s in scans])
     with open(out / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        for d in (out, out / CACHE, out / PLOTS, out / "meshes", out / "textures"):
+        for d in (out, out / CACHE, out / PLOTS, out / "meshes", out / "textures", out / OBJECTS):
             remove_stale_temporaries(d)
         cache = _Cache(out / CACHE, force)
 
@@ -289,9 +362,27 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
             stage_metrics["shell"] = shell["metrics"]
             summary["stages"]["shell"] = {"reused": cached is not None and shell is cached,
                                           "seconds": round(time.perf_counter() - t0, 3), "metrics": shell["metrics"]}
+        objects = None
+        if frame is not None and STAGES.index(until) >= STAGES.index("objects"):
+            t0 = time.perf_counter()
+            k_obj = _key("objects", RECON_VERSION, dataclasses.asdict(params.patches), dataclasses.asdict(params.linking),
+                         dataclasses.asdict(params.objects), dataclasses.asdict(params.seating), k_frame, k_align)
+            cached = cache.get("objects", k_obj)
+            if cached is not None and (out / cached["folder"]).is_dir():
+                objects = cached
+                say(f"objects: unchanged, reusing {out / cached['folder']}")
+            else:
+                cached = None
+                objects = _objects_stage(out, k_obj, scans, [frame.room_from_aligned @ W for W in align.poses],
+                                         frame, params, say)
+                cache.put("objects", k_obj, objects)
+            summary["stages"]["objects"] = {"reused": cached is not None, "seconds": round(time.perf_counter() - t0, 3),
+                                            "metrics": {"objects": len(objects["objects"]),
+                                                        **{f"{k}_s": v.get("seconds") for k, v in
+                                                           objects["metrics"].items()}}}
         if frame is not None:
-            scene = _write_scene(out, scans, align, frame, lights, shell or _untextured_shell(out, frame), params,
-                                 scan_inputs, stage_metrics)
+            scene = _write_scene(out, scans, align, frame, lights, shell or _untextured_shell(out, frame), objects,
+                                 params, scan_inputs, stage_metrics)
             summary["scene"] = str(scene)
             say(f"scene: {scene} ({len(frame.polygon)}-vertex frame, "
                 f"{0 if lights is None else len(lights.lights)} lights, {len(scans)} scan spots)")

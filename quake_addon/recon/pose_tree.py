@@ -62,7 +62,7 @@ class PoseTreeParams:
     edge_prune_threshold: float = 0.25
     preference_loop_closure: float = 1.0
     min_fitness: float = 0.3
-    max_rmse_m: float = 0.03
+    max_rmse_m: float = 0.045
     max_graph_shift_m: float = 0.05
     max_graph_turn_deg: float = 1.0
 

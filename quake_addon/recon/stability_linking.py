@@ -158,6 +158,7 @@ class LinkParams:
     cover_cell_m: float = 0.05
     surface_same_dz_m: float = 0.02
     fuse: bool = True
+    blind_support: bool = True
 
     @classmethod
     def thesis(cls, floor_gap_m: float = 0.15) -> "LinkParams":
@@ -414,6 +415,8 @@ class _Linker:
             self.lo[i], self.hi[i] = pts.min(axis=0), pts.max(axis=0)
             keys = np.unique(_keys(pts, params.voxel_m))
             floor = _floor_contacts(pts, params)
+            if params.blind_support and getattr(pa, "blind", None) is not None and np.any(pa.blind):
+                floor = np.vstack([floor, pts[np.asarray(pa.blind, dtype=bool), :2]])
             self.clusters[i] = _Cluster(i, [i], keys, _centres(keys, params.voxel_m).mean(axis=0), _hull(floor),
                                         len(floor), _hull(_wall_contacts(rep, self.polygon, params)), _hull(rep[:, :2]),
                                         bool(self.hi[i, 2] >= self.height - params.ceiling_band_m))

@@ -1,0 +1,142 @@
+"""Seating the reconstructed objects on what holds them (thesis 3.3.6's promise: stable at rest).
+
+Patch extraction (3.3.5) cuts every point within a few centimetres of the floor (and of a
+supporting top), so a desk's legs, a chair's casters and a vase's foot end short of the surface
+they stand on: built as they are, objects drop a few centimetres when the simulation starts and a
+small one can bounce off its support before the quake begins.  Two corrections, both in the
+object's own space (poses are a yaw and a translation, so "down" is −Z there too):
+
+- :func:`seat_on_support`: the gap between an object's lowest collider point and its support
+  height (0 for the floor, the supporting top's height otherwise) is closed by stretching the
+  bottom ``band_m`` of the colliders and of the mesh down onto the surface (a linear fade: the
+  lowest points move by the whole gap, points ``band_m`` higher not at all), so legs reach the
+  floor and nothing else changes; the points within ``flat_m`` of the lowest land exactly on the
+  surface, so the foot is flat and does not rock.  An object that reaches into its support is
+  lifted instead (and its foot flattened the same way).
+  Gaps over ``max_gap_m`` are left alone and reported (something else is wrong there).
+- :func:`add_support_surface`: the supporting object gets a thin box (``thickness_m``) under the
+  supported object's footprint, its top at the support height: the supporter's surface there was
+  hidden by the very object standing on it, so its mesh and convex parts may have a hole exactly
+  where they must hold it.
+
+Parameters (:class:`SeatingParams`): ``max_gap_m`` = 0.10, ``band_m`` = 0.05, ``flat_m`` = 0.005,
+``thickness_m`` = 0.02,
+``margin_m`` = 0.01 (the support box grows beyond the footprint by this much).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..geometry import quat_to_matrix
+from ..scene_model import BoxCollider
+
+__all__ = ["SeatingParams", "seat_on_support", "support_top", "add_support_surface"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SeatingParams:
+    max_gap_m: float = 0.10
+    band_m: float = 0.05
+    flat_m: float = 0.005
+    thickness_m: float = 0.02
+    margin_m: float = 0.01
+
+
+def _lowest(parts) -> float:
+    lows = []
+    for c in parts:
+        if isinstance(c, BoxCollider):
+            lows.append(c.center[2] - c.size[2] / 2)
+        else:
+            lows.append(float(np.min(np.asarray(c.points)[:, 2])))
+    return min(lows)
+
+
+def _stretch(z: np.ndarray, lowest: float, gap: float, band: float, flat: float = 0.0) -> np.ndarray:
+    """Move heights in [lowest, lowest + band] down by gap x (1 - (z - lowest) / band); those
+    within ``flat`` of the lowest land exactly on the surface (a flat foot does not rock)."""
+    w = np.clip(1.0 - (z - lowest) / band, 0.0, 1.0)
+    out = z - gap * w
+    out[z <= lowest + flat] = lowest - gap
+    return out
+
+
+def _stretch_parts(parts, lowest: float, gap: float, band: float, flat: float) -> list:
+    out = []
+    for c in parts:
+        if isinstance(c, BoxCollider):
+            bottom, top = c.center[2] - c.size[2] / 2, c.center[2] + c.size[2] / 2
+            nb = float(_stretch(np.array([bottom]), lowest, gap, band, flat)[0])
+            out.append(dataclasses.replace(c, center=(c.center[0], c.center[1], (nb + top) / 2),
+                                           size=(c.size[0], c.size[1], top - nb)))
+        else:
+            p = np.array(c.points, dtype=np.float64)
+            p[:, 2] = _stretch(p[:, 2], lowest, gap, band, flat)
+            out.append(dataclasses.replace(c, points=tuple(map(tuple, p))))
+    return out
+
+
+def seat_on_support(model, support_height: float, params: SeatingParams = SeatingParams()) -> dict:
+    """Close the gap between the object's bottom and its support (module docstring), in place.
+
+    ``model``: an :class:`~.object_collider.ObjectModel`; ``support_height``: room-frame height of
+    the surface it rests on.  Returns what was done: ``gap_m`` (positive: it floated), ``action``.
+    """
+    h = float(support_height) - float(model.pose.location[2])           # object space
+    lowest = _lowest(model.colliders[model.collider_method])
+    gap = lowest - h
+    if gap < 0:            # reaches into its support: lift it (the pose), then flatten its foot
+        loc = np.asarray(model.pose.location, dtype=np.float64) + (0.0, 0.0, -gap)
+        model.pose = dataclasses.replace(model.pose, location=tuple(float(v) for v in loc))
+        h, action = h - gap, "lifted"
+    else:
+        action = "stretched"
+    if gap > params.max_gap_m:
+        return {"gap_m": float(gap), "action": "left (gap too large)"}
+    band, flat = max(params.band_m, 1e-3), params.flat_m
+    # every collider set and the mesh from its own lowest point (they need not end at the same height)
+    model.colliders = {k: _stretch_parts(v, _lowest(v), max(_lowest(v) - h, 0.0), band, flat) if v else v
+                       for k, v in model.colliders.items()}
+    for name in ("vertices", "closed_vertices"):
+        v = np.array(getattr(model, name), dtype=np.float64)
+        low = float(v[:, 2].min())
+        v[:, 2] = _stretch(v[:, 2], low, max(low - h, 0.0), band, flat)
+        setattr(model, name, v)
+    return {"gap_m": float(gap), "action": action}
+
+
+def support_top(supporter, footprint_room: np.ndarray, bottom: float, reach_m: float = 0.05) -> float | None:
+    """Height (room frame) of the supporter's collider top under a footprint: the highest top of
+    its parts that overlap the footprint's box and end no more than ``reach_m`` above ``bottom``
+    (the supported object's lowest point); None when no part is under it."""
+    R = quat_to_matrix(supporter.pose.rotation)
+    t = np.asarray(supporter.pose.location, dtype=np.float64)
+    lo, hi = footprint_room.min(axis=0), footprint_room.max(axis=0)
+    best = None
+    for c in supporter.colliders[supporter.collider_method]:
+        pts = np.asarray(c.corners() if isinstance(c, BoxCollider) else c.points, dtype=np.float64) @ R.T + t
+        plo, phi = pts[:, :2].min(axis=0), pts[:, :2].max(axis=0)
+        if np.any(phi < lo) or np.any(plo > hi):
+            continue
+        top = float(pts[:, 2].max())
+        if top <= bottom + reach_m and (best is None or top > best):
+            best = top
+    return best
+
+
+def add_support_surface(supporter, footprint_room: np.ndarray, support_height: float,
+                        params: SeatingParams = SeatingParams()) -> BoxCollider:
+    """Add a thin box to every collider set of ``supporter`` under a footprint (room frame, (K, 2))
+    with its top at ``support_height``; returns the box (supporter's object space)."""
+    R = quat_to_matrix(supporter.pose.rotation)
+    t = np.asarray(supporter.pose.location, dtype=np.float64)
+    pts = np.column_stack([footprint_room, np.full(len(footprint_room), support_height)])
+    local = (pts - t) @ R                                                # room -> object space
+    lo, hi = local[:, :2].min(axis=0) - params.margin_m, local[:, :2].max(axis=0) + params.margin_m
+    top = float(local[0, 2])
+    box = BoxCollider(center=((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, top - params.thickness_m / 2),
+                      size=(float(hi[0] - lo[0]), float(hi[1] - lo[1]), params.thickness_m))
+    supporter.colliders = {k: list(v) + [box] for k, v in supporter.colliders.items()}
+    return box
