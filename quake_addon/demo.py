@@ -4,14 +4,16 @@
    Tottori-ken Seibu earthquake at Yonago, and a K-NET record) -> JMA
    intensity -> simulation motion scaled to the requested intensity ->
    ground-rumble sound.
-2. Scanning: a virtual office (ground-truth scene model) and a short
-   emulated scan through the real drivers on pseudo-terminals.
-3. Preprocessing of that scan: panorama, filtered range grid, normals, cloud.
-4. The experience: the office shaken in Blender's Bullet (room as an
-   accelerated frame), impacts and collision sounds, mixed audio, viewer,
+2. Scanning: a small virtual room scanned from two spots (full turns) by the
+   emulated scanner through the real drivers on pseudo-terminals.
+3. Preprocessing: panoramas, filtered range grids, normals, clouds.
+4. Reconstruction (thesis 3.3): poses, room frame, lights, textured shell,
+   stable objects with meshes, textures and colliders -> a scene model.  The
+   room's ground truth is read only to print and draw how close it came.
+5. The experience: the reconstructed room shaken in Blender's Bullet (room as
+   an accelerated frame), impacts and collision sounds, mixed audio, viewer,
    stereo preview frames and video, glTF, and what moved or toppled.
 Every step writes its artifacts and pictures; ``report.html`` shows them.
-Reconstruction (scan -> scene model) replaces the ground truth in step 4 once it lands.
 """
 from __future__ import annotations
 
@@ -26,6 +28,21 @@ DEMO_RECORD = SAMPLES / "quakes" / "AA06EA01.csv"
 DEMO_KNET_STEM = SAMPLES / "quakes" / "AOM0051801241951"
 #: JMA's published figures for DEMO_RECORD
 JMA_PUBLISHED = {"a_gal": 127.85, "intensity": 5.1}
+DEMO_ROOM = "tiny"
+DEMO_SPOTS = 2
+SCAN_ATTEMPTS = 3
+
+
+def _closeness(err: dict) -> str:
+    """One line on how close a reconstruction came to the truth."""
+    f, p, li = err["frame"], err["poses"], err["lights"]
+    o = err.get("objects", {})
+    m = o.get("iou0.25", {})
+    return (f"scan poses within {100 * p['max_position_m']:.2f} cm / {p['max_rotation_deg']:.2f}°; room frame "
+            f"corners within {100 * f['max_corner_error_m']:.1f} cm, height {100 * f['height_error_m']:+.1f} cm, "
+            f"IoU {f['iou']:.3f}; lights {li['tp']}/{li['tp'] + li['fn']} found, {li['fp']} false; objects "
+            f"{len(m.get('matches', []))}/{o.get('true', 0)} found (box IoU ≥ 0.25), {len(m.get('extra', []))} extra, "
+            f"{len(o.get('fused', []))} fused, {len(o.get('split', []))} split")
 
 
 def run_demo(out: Path, intensity="6-", log=print) -> dict:
@@ -40,7 +57,7 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
         raise QuakeError("bundled sample record missing (is this a complete clone?)", DEMO_RECORD)
     out.mkdir(parents=True, exist_ok=True)
     timings = {}
-    steps = 10
+    steps = 11
 
     def step(i, text):
         log(f"[{i}/{steps}] {text}")
@@ -81,27 +98,46 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
     write_wav(out / "rumble.wav", audio, rp.sample_rate)
     plot_rumble(audio, rp.sample_rate, fig, out / "rumble.png")
 
-    step(6, "virtual office room and its ground-truth scene model")
-    from .scanner.scan_jobs import run_emulated_scan, run_world
+    step(6, f"emulated scan of the {DEMO_ROOM} room ({DEMO_SPOTS} spots, full turns) through the real drivers on ptys")
+    from .scanner.devices.errors import DeviceTimeout
+    from .scanner.scan_jobs import run_emulated_scan
     from .scanner.session import CapturePlan
-    world = run_world("office", out / "office")
-    step(7, "emulated scan (tiny room, one spot, 90° turn) through the real drivers on ptys")
     t = time.perf_counter()
-    scan = run_emulated_scan("tiny", "1.2,1.0", out / "scan_session", plan=CapturePlan(turn_deg=90.0))
-    timings["scan_90deg_s"] = time.perf_counter() - t
-    step(8, "preprocessing the scan: panorama, trilateral filter, normals, point cloud")
+    for attempt in range(1, SCAN_ATTEMPTS + 1):
+        try:
+            scan = run_emulated_scan(DEMO_ROOM, None, out / "scan_session", plan=CapturePlan(turn_deg=360.0))
+            break
+        except DeviceTimeout as exc:       # an overloaded machine starves the emulators: resume, as a user would
+            if attempt == SCAN_ATTEMPTS:
+                raise
+            log(f"  {exc}; resuming the scan (attempt {attempt + 1}/{SCAN_ATTEMPTS})")
+    timings["scan_s"] = time.perf_counter() - t
+    step(7, "preprocessing the scans: panorama, trilateral filter, normals, point cloud")
     from .preprocess.pipeline import preprocess_session
     t = time.perf_counter()
     pre = preprocess_session(out / "scan_session", out / "clouds", progress=log)
     timings["preprocess_s"] = time.perf_counter() - t
-    step(9, f"experience: the office shaken at intensity {intensity} for 20 s, stereo preview frames")
+    step(8, "reconstruction: poses, room frame, lights, textured shell, stable objects")
+    from .recon.pipeline import reconstruct
+    t = time.perf_counter()
+    recon = reconstruct([out / "clouds"], out / "scene", progress=log)
+    timings["reconstruct_s"] = time.perf_counter() - t
+    step(9, "how close the reconstruction came (the virtual room's ground truth, for this printout only)")
+    from .recon.evaluation import plot_against_truth
+    from .scene_model import load_scene_model
+    model = load_scene_model(out / "scene")
+    err = plot_against_truth(model, out / "scene", out / "clouds", out / "scan_session" / "room.json",
+                             out / "recon_vs_truth.png")
+    closeness = _closeness(err)
+    log("  " + closeness)
+    step(10, f"experience: the reconstructed room shaken at intensity {intensity} for 20 s, stereo preview frames")
     from .blender.experience import build_experience
     t = time.perf_counter()
-    exp = build_experience(world["scene"], [str(DEMO_RECORD)], intensity=intensity, duration_s=20.0,
+    exp = build_experience(str(out / "scene"), [str(DEMO_RECORD)], intensity=intensity, duration_s=20.0,
                            render="preview", frames=(1, 24), out_dir=out / "experience", progress=log)
     timings["experience_s"] = time.perf_counter() - t
 
-    step(10, "report")
+    step(11, "report")
     mi = motion.info
     headline = (f"{rec.station_name or rec.station_code}: intensity {res.intensity:.1f} "
                 f"(JMA publishes {JMA_PUBLISHED['intensity']}), a = {res.a_gal:.2f} gal "
@@ -118,9 +154,12 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
         "motion": {k: v for k, v in mi.items() if k not in ("record",)},
         "rumble": {k: v for k, v in fig.items() if k not in ("record", "parameters")},
         "timings_s": timings,
-        "world": world,
         "scan": scan,
         "preprocess": pre,
+        "reconstruction": {"stages": recon["stages"], "scene": recon.get("scene"), "closeness": closeness,
+                           "errors": {k: err[k] for k in ("frame", "lights")} | {
+                               "poses": {k: v for k, v in err["poses"].items() if k.startswith(("max", "mean"))},
+                               "objects": {k: v for k, v in err.get("objects", {}).items() if k != "iou"}}},
         "experience": {k: exp.get(k) for k in ("quake", "rest_max_displacement_mm", "counts", "impacts",
                                               "sounds_played", "viewer", "render")},
         "files": {
@@ -129,8 +168,9 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
             "motion": str(npz), "motion_sidecar": str(sidecar), "motion_plot": str(out / "motion.png"),
             "rumble": str(out / "rumble.wav"), "rumble_plot": str(out / "rumble.png"),
             "report": str(out / "report.html"), "summary": str(out / "summary.json"),
-            "office_scene": world["scene"], "scan_session": str(out / "scan_session"),
-            "clouds": str(out / "clouds"), "experience": str(out / "experience"),
+            "scan_session": str(out / "scan_session"), "clouds": str(out / "clouds"),
+            "scene": str(out / "scene"), "recon_vs_truth": str(out / "recon_vs_truth.png"),
+            "experience": str(out / "experience"),
         },
     }
     outcome_rows = "".join(
@@ -160,11 +200,18 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
          f"peak {fig['peak_dbfs']:.1f} dBFS, audible band (&ge; 20 Hz) {fig['audible_band_loudest_rms_dbfs']:.1f} dBFS.</p>",
          ["rumble.png"]),
         ("Scanning and preprocessing",
-         f"<p>Virtual office: {world['objects']} objects, {world['lights']} lights, {world['scan_spots']} scan "
-         f"spots. Emulated scan: " + ", ".join(f"{s['name']} {s.get('scanlines')} scanlines x "
-                                            f"{s.get('steps_per_scanline')} steps, {s.get('camera_frames')} frames"
-                                            for s in scan["spots"]) + ". Panorama and normals of the spot:</p>",
+         f"<p>The {DEMO_ROOM} virtual room, emulated scan: " + ", ".join(
+             f"{s['name']} {s.get('scanlines')} scanlines x {s.get('steps_per_scanline')} steps, "
+             f"{s.get('camera_frames')} frames" for s in scan["spots"]) + ". Panorama and normals of each spot:</p>",
          pre_images),
+        ("Reconstruction",
+         f"<p>{closeness}.</p><p>Left: the reconstruction, right: the virtual room's ground truth (from above, "
+         "world frame). Then the merged cloud, the objects found, the textured shell, the ceiling lights. "
+         "<a href='scene/scene.json'>scene/scene.json</a> (load it in Blender with the add-on, or "
+         "<code>quake build scene ...</code>).</p>",
+         ["recon_vs_truth.png"] + [f"scene/plots/{n}" for n in ("merged_cloud.png", "objects.png", "shell.png",
+                                                                 "lights.png", "pose_tree.png")
+                                   if (out / "scene" / "plots" / n).exists()]),
         ("What the earthquake did",
          f"<p>{exp.get('counts')}; {exp.get('impacts')} impacts, {exp.get('sounds_played')} sounds played; "
          f"rest check before shaking: worst {exp.get('rest_max_displacement_mm', 0):.2f} mm. "

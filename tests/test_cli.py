@@ -136,11 +136,19 @@ def test_demo(capsys, tmp_path):
         assert Path(path).exists(), key
     assert s["intensity"]["intensity"] == 5.1
     assert s["motion"]["achieved_class"] == "6-"
-    assert "[10/10]" in err                                # progress went to stderr
+    assert "[11/11]" in err                                # progress went to stderr
     html = (tmp_path / "demo" / "report.html").read_text()
     assert "motion.png" in html and "rumble.wav" in html and "panorama.png" in html and "frame_" in html
-    assert s["experience"]["counts"]["objects"] >= 12 and s["experience"]["impacts"] is not None
-    assert s["scan"]["spots"][0]["scanlines"] == 180 and s["scan"]["spots"][0]["camera_frames"] == 18
+    for picture in ("recon_vs_truth.png", "merged_cloud.png", "objects.png", "shell.png"):
+        assert picture in html, picture
+    # scanned (two full turns), reconstructed, and the reconstruction shaken: not the ground truth
+    assert [sp["scanlines"] for sp in s["scan"]["spots"]] == [720, 720]
+    assert all(sp["camera_frames"] == 72 for sp in s["scan"]["spots"])
+    errors = s["reconstruction"]["errors"]
+    assert errors["frame"]["max_corner_error_m"] < 0.03 and errors["lights"]["recall"] == 1.0
+    assert len(errors["objects"]["iou0.25"]["matches"]) == 3             # desk, vase, box
+    assert s["experience"]["counts"]["objects"] >= 3 and s["experience"]["impacts"] is not None
+    assert s["experience"]["rest_max_displacement_mm"] < 1.0
     assert (tmp_path / "demo" / "experience" / "experience.glb").stat().st_size > 10000
 
 

@@ -269,3 +269,64 @@ def object_errors(model, X: np.ndarray, room_json, scene_dir=None, thresholds=(0
     out["iou"] = {rec[i][0]: {true[j][0]: round(float(iou[i, j]), 3) for j in range(len(true)) if iou[i, j] > 0.05}
                   for i in range(len(rec))}
     return out
+
+
+def plot_against_truth(model, scene_dir, clouds_dir, room_json, path) -> dict:
+    """The reconstruction next to the truth, from above, in the world frame (for the demo's report):
+    the room frame, the objects' boxes (matched ones in the colour of their true object), the
+    lights and the scan spots.  Returns :func:`scene_errors`."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..atomic import atomic_path
+    from ..scanner.world import build_room, load_room_spec
+    from ..scene_model import read_mesh
+    err = scene_errors(model, clouds_dir, room_json, scene_dir)
+    X = np.asarray(err["poses"]["world_from_recon"])
+    room = build_room(load_room_spec(room_json))
+    cmap = plt.get_cmap("tab20")
+    colour_of = {t.id: cmap(k % 20) for k, t in enumerate(room.objects)}
+    matched = {r: t for r, t, _ in err.get("objects", {}).get("iou0.25", {}).get("matches", [])}
+    fig, axes = plt.subplots(1, 2, figsize=(14, 6), sharex=True, sharey=True)
+
+    def rect(ax, lo, hi, colour, label):
+        ax.add_patch(plt.Rectangle(lo[:2], hi[0] - lo[0], hi[1] - lo[1], fill=True, alpha=0.35, fc=colour,
+                                   ec=colour, lw=1.2))
+        ax.annotate(label, ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2), fontsize=6, ha="center", va="center")
+
+    ax = axes[0]
+    poly = world_points(X, np.asarray(model.room.frame))[:, :2]
+    ax.plot(*np.vstack([poly, poly[:1]]).T, "-", color="0.2", lw=2)
+    for o in model.objects:
+        w = world_points(X, o.pose.apply(read_mesh(scene_dir, o.mesh)[0]))
+        rect(ax, w.min(axis=0), w.max(axis=0), colour_of.get(matched.get(o.id), "red"),
+             f"{o.id.replace('object_', '')}" + (f"\n{matched[o.id]}" if o.id in matched else "\n(no match)"))
+    lw = world_points(X, np.array([li.position for li in model.lights]).reshape(-1, 3))
+    ax.plot(lw[:, 0], lw[:, 1], "*", color="gold", ms=14, mec="k")
+    sw = world_points(X, np.array([s.pose.location for s in model.scan_spots]).reshape(-1, 3))
+    ax.plot(sw[:, 0], sw[:, 1], "^", color="tab:blue", ms=7)
+    f, lt = err["frame"], err["lights"]
+    o = err.get("objects", {}).get("iou0.25", {})
+    ax.set_title(f"reconstruction: corners within {100 * f['max_corner_error_m']:.1f} cm, IoU {f['iou']:.3f}; "
+                 f"lights P/R {lt['precision']:.2f}/{lt['recall']:.2f}; objects P/R "
+                 f"{o.get('precision', 0):.2f}/{o.get('recall', 0):.2f} (box IoU ≥ 0.25)", fontsize=9)
+    ax = axes[1]
+    tp = np.asarray(room.spec.polygon)
+    ax.plot(*np.vstack([tp, tp[:1]]).T, "-", color="0.2", lw=2)
+    for t in room.objects:
+        lo, hi = t.world_bounds()
+        rect(ax, lo, hi, colour_of[t.id], t.id)
+    tl = np.array([li.position for li in room.lights]).reshape(-1, 3)
+    ax.plot(tl[:, 0], tl[:, 1], "*", color="gold", ms=14, mec="k")
+    ts = np.array([s.location for s in room.scan_spots]).reshape(-1, 3)
+    ax.plot(ts[:, 0], ts[:, 1], "^", color="tab:blue", ms=7)
+    ax.set_title(f"ground truth: {len(room.objects)} objects, {len(room.lights)} lights", fontsize=9)
+    for ax in axes:
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+    axes[0].set_ylabel("y (m)")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return err

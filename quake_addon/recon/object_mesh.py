@@ -70,17 +70,15 @@ takes the vertex normals as ``-grad d / |grad d|``.  Here, in order:
    are dropped; holes (none are expected) are filled and the winding is made consistent with
    trimesh, which checks ``is_watertight`` / ``is_winding_consistent``.
 9. **Simplification** (:func:`simplify_mesh`) to a triangle budget by quadric edge collapse
-   (pymeshlab, topology and boundary preserving, planar quadrics; open3d's
-   ``simplify_quadric_decimation`` when pymeshlab is missing); a result that is no longer
+   (open3d's ``simplify_quadric_decimation``; not pymeshlab, after which a process can no longer
+   import bpy, and reconstruction shares processes with Blender); a result that is no longer
    watertight is retried with 1.5x and 2.5x the budget, at last the unsimplified mesh is kept.
    Budget: ``triangles_per_m2`` of surface clamped to ``[min_triangles, max_triangles]``.  A
    standalone headset's browser rendering at 72 fps handles a few hundred thousand triangles per
    frame including the shadow-map pass, which draws every shadow-casting triangle a second time,
    so about 150 k triangles of scene; with ~20 objects per room (the thesis' rooms have 3-14)
    beside the room shell, 6000 triangles per object keeps the whole scene within that, and
-   quadric decimation keeps flat faces flat and edges sharp at that budget.  (pymeshlab must be
-   imported after bpy in a process that uses bpy; this module imports it lazily and never
-   imports bpy.)
+   quadric decimation keeps flat faces flat and edges sharp at that budget.
 10. **Normals**: ``-grad d / |grad d|`` of the field the surface was extracted from (central
     differences on the grid, trilinearly interpolated at the final vertices); where the gradient
     vanishes or points inwards (flat bottoms, faces of the fill) the mesh's area-weighted vertex
@@ -577,29 +575,16 @@ def _clean(mesh, min_fraction: float):
 
 
 def simplify_mesh(vertices, faces, target_faces: int) -> tuple[np.ndarray, np.ndarray, str]:
-    """Quadric edge-collapse decimation to about ``target_faces`` triangles.
+    """Quadric edge-collapse decimation to about ``target_faces`` triangles (open3d).
 
-    pymeshlab (topology, boundary and normal preserving, planar simplification) when it imports,
-    open3d otherwise.  Returns ``(vertices, faces, method)``.
+    Not pymeshlab: a process that imported pymeshlab can no longer import bpy (two Embree
+    builds), and reconstruction and the Blender runtime share processes (the demo, the add-on).
+    Returns ``(vertices, faces, method)``.
     """
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
     if len(f) <= target_faces:
         return v, f, "none"
-    try:
-        import pymeshlab
-    except ImportError:  # pragma: no cover - pymeshlab is a dependency
-        pymeshlab = None
-    if pymeshlab is not None:
-        ms = pymeshlab.MeshSet()
-        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f.astype(np.int32)))
-        ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(target_faces), qualitythr=0.3,
-                                                    preserveboundary=True, preservenormal=True,
-                                                    preservetopology=True, optimalplacement=True,
-                                                    planarquadric=True, autoclean=True)
-        m = ms.current_mesh()
-        return (np.asarray(m.vertex_matrix(), np.float64), np.asarray(m.face_matrix(), np.int64),
-                "pymeshlab")
     import open3d as o3d
 
     m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32)))

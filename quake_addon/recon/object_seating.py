@@ -14,12 +14,16 @@ object's own space (poses are a yaw and a translation, so "down" is −Z there t
   surface, so the foot is flat and does not rock.  An object that reaches into its support is
   lifted instead (and its foot flattened the same way).
   Gaps over ``max_gap_m`` are left alone and reported (something else is wrong there).
+- :func:`add_foot`: a thin box under the object covering its mesh's footprint within
+  ``foot_band_m`` of its bottom: what it really stands on, even where the scans saw only one leg
+  reach the floor (it would rock onto the others when the simulation starts).
 - :func:`add_support_surface`: the supporting object gets a thin box (``thickness_m``) under the
   supported object's footprint, its top at the support height: the supporter's surface there was
   hidden by the very object standing on it, so its mesh and convex parts may have a hole exactly
   where they must hold it.
 
 Parameters (:class:`SeatingParams`): ``max_gap_m`` = 0.10, ``band_m`` = 0.05, ``flat_m`` = 0.005,
+``foot_band_m`` = 0.25,
 ``thickness_m`` = 0.02,
 ``margin_m`` = 0.01 (the support box grows beyond the footprint by this much).
 """
@@ -32,7 +36,7 @@ import numpy as np
 from ..geometry import quat_to_matrix
 from ..scene_model import BoxCollider
 
-__all__ = ["SeatingParams", "seat_on_support", "support_top", "add_support_surface"]
+__all__ = ["SeatingParams", "seat_on_support", "add_foot", "support_top", "add_support_surface"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +44,7 @@ class SeatingParams:
     max_gap_m: float = 0.10
     band_m: float = 0.05
     flat_m: float = 0.005
+    foot_band_m: float = 0.25
     thickness_m: float = 0.02
     margin_m: float = 0.01
 
@@ -105,6 +110,30 @@ def seat_on_support(model, support_height: float, params: SeatingParams = Seatin
         v[:, 2] = _stretch(v[:, 2], low, max(low - h, 0.0), band, flat)
         setattr(model, name, v)
     return {"gap_m": float(gap), "action": action}
+
+
+def add_foot(model, support_height: float, params: SeatingParams = SeatingParams()) -> BoxCollider | None:
+    """Give a seated object a thin box at its support covering what it stands on, in place.
+
+    The box spans the object-space rectangle of its mesh within ``foot_band_m`` of its bottom and
+    is ``thickness_m`` high, its underside on the support.  Why: the parts of a piece of furniture
+    that reach the floor are often seen only in part (a desk's far leg, the plinth of a pedestal
+    behind a chair), and an object that touches its support at one corner rocks onto the rest
+    when the simulation starts; the scanned footprint near the bottom is what it really stands on.
+    Returns the box (None when the object has no mesh near its bottom).
+    """
+    h = float(support_height) - float(model.pose.location[2])
+    v = np.asarray(model.closed_vertices, dtype=np.float64)
+    low = v[v[:, 2] <= v[:, 2].min() + params.foot_band_m]
+    if len(low) < 3:
+        return None
+    lo, hi = low[:, :2].min(axis=0), low[:, :2].max(axis=0)
+    if np.any(hi - lo < 1e-3):
+        return None
+    box = BoxCollider(center=((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, h + params.thickness_m / 2),
+                      size=(float(hi[0] - lo[0]), float(hi[1] - lo[1]), params.thickness_m))
+    model.colliders = {k: list(v_) + [box] for k, v_ in model.colliders.items()}
+    return box
 
 
 def support_top(supporter, footprint_room: np.ndarray, bottom: float, reach_m: float = 0.05) -> float | None:

@@ -93,7 +93,7 @@ from ..geometry import apply_transform, convex_hull_2d, points_in_polygon, signe
 from ..scene_model.shell import extruded_shell_mesh
 from .pose_invariant_similarity import downsample
 
-__all__ = ["PatchParams", "Surface", "Patch", "subdivide_mesh", "room_mesh", "deform_room_mesh",
+__all__ = ["PatchParams", "Surface", "Patch", "ScanView", "subdivide_mesh", "room_mesh", "deform_room_mesh",
            "interior_mask", "euclidean_clusters", "horizontal_surfaces", "extract_patches", "scan_patches",
            "blind_edge"]
 
@@ -125,6 +125,11 @@ class PatchParams:
     rest_gap_m: float = 0.01
     rest_margin_m: float = 0.02
     blind_margin_deg: float = 1.0
+    range_tolerance: float = 2.0
+    range_normal_cos: float = 0.8
+    view_az_deg: float = 1.0
+    view_el_deg: float = 0.5
+    density_range_m: float = 0.0
 
     @classmethod
     def thesis(cls) -> "PatchParams":
@@ -145,6 +150,59 @@ class Surface:
 
 
 @dataclasses.dataclass
+class ScanView:
+    """What one scan saw in every direction: the nearest return per direction bin, so that a point
+    of the room can be classified as *seen free* (the scan's rays in its direction all went
+    beyond it), occupied or unseen (:meth:`free`).  Bins of ``az_step`` x ``el_step`` (rad) in the
+    scan's base frame (origin on the rotation axis, Z along it), ``ranges`` (n_el, n_az) the
+    smallest range in each (inf: no return); ``room_from_base`` the scan's pose in the room frame.
+    The bins are coarser than the scanner's steps, and the nearest return of a bin counts: a point
+    behind anything the bin saw is not free (conservative)."""
+
+    room_from_base: np.ndarray
+    az_step: float
+    el_step: float
+    el0: float
+    ranges: np.ndarray
+
+    @classmethod
+    def from_scan(cls, base_points, room_from_base, az_step_deg: float = 1.0, el_step_deg: float = 0.5) -> "ScanView":
+        p = np.asarray(base_points, dtype=np.float64)
+        r = np.linalg.norm(p, axis=1)
+        ok = r > 1e-6
+        p, r = p[ok], r[ok]
+        az = np.arctan2(p[:, 1], p[:, 0])
+        el = np.arcsin(np.clip(p[:, 2] / r, -1.0, 1.0))
+        a_step, e_step = np.radians(az_step_deg), np.radians(el_step_deg)
+        el0 = float(el.min()) if len(el) else -np.pi / 2
+        n_az = int(np.ceil(2 * np.pi / a_step))
+        n_el = int(np.floor((np.pi / 2 - el0) / e_step)) + 1
+        ia = np.clip(np.floor((az + np.pi) / a_step).astype(np.int64), 0, n_az - 1)
+        ie = np.clip(np.floor((el - el0) / e_step).astype(np.int64), 0, n_el - 1)
+        ranges = np.full(n_el * n_az, np.inf, dtype=np.float32)
+        np.minimum.at(ranges, ie * n_az + ia, r.astype(np.float32))
+        return cls(np.asarray(room_from_base, dtype=np.float64), float(a_step), float(e_step), el0,
+                   ranges.reshape(n_el, n_az))
+
+    def free(self, points, margin_m: float = 0.03) -> np.ndarray:
+        """(N,) bool: the room-frame ``points`` that this scan saw through (every return in their
+        direction bin at least ``margin_m`` beyond them)."""
+        q = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        T = self.room_from_base
+        p = (q - T[:3, 3]) @ T[:3, :3]
+        r = np.linalg.norm(p, axis=1)
+        az = np.arctan2(p[:, 1], p[:, 0])
+        el = np.arcsin(np.clip(p[:, 2] / np.maximum(r, 1e-9), -1.0, 1.0))
+        n_el, n_az = self.ranges.shape
+        ia = np.clip(np.floor((az + np.pi) / self.az_step).astype(np.int64), 0, n_az - 1)
+        ie = np.floor((el - self.el0) / self.el_step).astype(np.int64)
+        inside = (ie >= 0) & (ie < n_el)
+        out = np.zeros(len(q), dtype=bool)
+        out[inside] = self.ranges[ie[inside], ia[inside]] > r[inside] + margin_m
+        return out
+
+
+@dataclasses.dataclass
 class Patch:
     """A piece of one object's surface seen from one scan (room frame)."""
 
@@ -156,6 +214,7 @@ class Patch:
     surfaces: list[Surface] = dataclasses.field(default_factory=list)
     origin: np.ndarray | None = None   # the scanner (sensor origin) in the room frame
     blind: np.ndarray | None = None    # (n,) bool: at the lower edge of the scanner's field of view
+    view: ScanView | None = None       # what the scan saw (shared by the scan's patches)
 
     @property
     def key(self) -> tuple[str, int]:
@@ -392,7 +451,8 @@ def interior_mask(points, vertices, faces, part, polygon, height: float,
 
 # ----------------------------------------------------------------------------------- clustering
 def euclidean_clusters(points, tolerance: float = 0.02, min_points: int = 100, max_points: int | None = None,
-                       *, keep_pairs: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+                       *, keep_pairs: Callable[[np.ndarray], np.ndarray] | None = None, radii=None,
+                       normals=None, normal_cos: float = -1.0, weights=None) -> np.ndarray:
     """PCL's Euclidean cluster extraction: labels (N,) of the connected components of the graph that
     joins every two points closer than ``tolerance`` (≤, as PCL's radius search), -1 for points in
     components of fewer than ``min_points`` (or more than ``max_points``) points.
@@ -401,6 +461,12 @@ def euclidean_clusters(points, tolerance: float = 0.02, min_points: int = 100, m
     Implementation: ``scipy.spatial.cKDTree.query_pairs`` and ``scipy.sparse.csgraph.
     connected_components``; ``keep_pairs`` (pairs (M, 2) -> bool (M,)) may drop edges before the
     components are taken (used to cut resting objects from their support).
+
+    Beyond PCL: ``radii`` (N,), per point, a larger tolerance (a point is then also joined to every
+    point within its own radius: two points are joined when closer than the larger of their radii
+    and ``tolerance``), for the sparse far part of a scan; ``weights`` (N,): a component is also kept
+    when its weights sum to at least ``min_points`` (the area its points stand for, in units of a
+    point at the reference density).
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
@@ -410,15 +476,33 @@ def euclidean_clusters(points, tolerance: float = 0.02, min_points: int = 100, m
     n = len(pts)
     if n == 0:
         return np.zeros(0, dtype=np.int64)
-    pairs = cKDTree(pts).query_pairs(float(tolerance), output_type="ndarray")
+    tree = cKDTree(pts)
+    pairs = tree.query_pairs(float(tolerance), output_type="ndarray")
+    if radii is not None:
+        r = np.asarray(radii, dtype=np.float64)
+        far = np.flatnonzero(r > float(tolerance))
+        if len(far):
+            nb = tree.query_ball_point(pts[far], r[far], return_sorted=False)
+            cnt = np.fromiter((len(x) for x in nb), dtype=np.int64, count=len(nb))
+            j = np.fromiter((k for x in nb for k in x), dtype=np.int64, count=int(cnt.sum()))
+            i = np.repeat(far, cnt)
+            extra = np.column_stack([np.minimum(i, j), np.maximum(i, j)])[i != j]
+            if normals is not None and normal_cos > -1.0 and len(extra):
+                nn = np.asarray(normals, dtype=np.float64)
+                extra = extra[np.einsum("ij,ij->i", nn[extra[:, 0]], nn[extra[:, 1]]) >= normal_cos]
+            if len(extra):
+                pairs = np.unique(np.vstack([pairs.reshape(-1, 2), extra]), axis=0)
     if keep_pairs is not None and len(pairs):
         pairs = pairs[keep_pairs(pairs)]
+    pairs = pairs.reshape(-1, 2)
     g = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, comp = connected_components(g, directed=True, connection="weak")
     sizes = np.bincount(comp)
     first = np.full(len(sizes), n, dtype=np.int64)
     np.minimum.at(first, comp, np.arange(n))
     ok = sizes >= int(min_points)
+    if weights is not None:
+        ok |= np.bincount(comp, weights=np.asarray(weights, dtype=np.float64), minlength=len(sizes)) >= min_points
     if max_points is not None:
         ok &= sizes <= int(max_points)
     kept = np.flatnonzero(ok)
@@ -426,6 +510,21 @@ def euclidean_clusters(points, tolerance: float = 0.02, min_points: int = 100, m
     relabel = np.full(len(sizes), -1, dtype=np.int64)
     relabel[kept] = np.arange(len(kept))
     return relabel[comp]
+
+
+def angular_step(points, origin, sample: int = 5000) -> float:
+    """The scanner's angular sampling step (rad) seen in a scan: the median angle from a point's
+    direction to its 4th nearest neighbour's (a grid with steps dv < dh has two neighbours at dv,
+    then two at dh: the coarser step).  Deterministic (every k-th point)."""
+    from scipy.spatial import cKDTree
+    d = np.asarray(points, dtype=np.float64) - np.asarray(origin, dtype=np.float64).reshape(1, 3)
+    r = np.linalg.norm(d, axis=1)
+    d = d[r > 1e-6] / r[r > 1e-6, None]
+    if len(d) < 10:
+        return 0.0
+    sub = d[::max(1, len(d) // sample)]
+    dist, _ = cKDTree(d).query(sub, k=min(5, len(d)))
+    return float(2.0 * np.arcsin(np.clip(np.median(dist[:, -1]) / 2.0, 0.0, 1.0)))
 
 
 def horizontal_surfaces(points, normals, params: PatchParams = PatchParams()) -> tuple[list[Surface], list[np.ndarray]]:
@@ -491,7 +590,8 @@ def _resting_cut(points: np.ndarray, surfaces: list[Surface], params: PatchParam
 
 # ------------------------------------------------------------------------------------- patches
 def extract_patches(points, normals, colours, frame_polygon, height: float, params: PatchParams = PatchParams(),
-                    *, scan: str = "", origin=None, blind=None, info: dict | None = None) -> list[Patch]:
+                    *, scan: str = "", origin=None, sensor=None, blind=None,
+                    info: dict | None = None) -> list[Patch]:
     """The patches of one scan (thesis 3.3.5): ``points`` (N, 3), ``normals`` (N, 3, facing the
     scanner), ``colours`` (N, 3) uint8 or None, all in the room frame; ``frame_polygon`` (K, 2) and
     ``height`` of the room frame.  ``info``, when a dict, receives the counts, J per iteration and
@@ -516,7 +616,18 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
     t2 = time.perf_counter()
     surfaces, members = horizontal_surfaces(ip, inrm, params) if params.separate_resting else ([], [])
     cut = _resting_cut(ip, surfaces, params) if surfaces else None
-    lab = euclidean_clusters(ip, params.tolerance_m, params.min_points, keep_pairs=cut)
+    radii = weights = None
+    centre = sensor if sensor is not None else origin
+    step = 0.0
+    if centre is not None and (params.range_tolerance > 0 or params.density_range_m > 0):
+        rng = np.linalg.norm(ip - np.asarray(centre, dtype=np.float64).reshape(1, 3), axis=1)
+        if params.range_tolerance > 0:
+            step = angular_step(pts, centre)
+            radii = np.maximum(params.tolerance_m, params.range_tolerance * step * rng)
+        if params.density_range_m > 0:
+            weights = (rng / params.density_range_m) ** 2
+    lab = euclidean_clusters(ip, params.tolerance_m, params.min_points, keep_pairs=cut, radii=radii,
+                             normals=inrm, normal_cos=params.range_normal_cos, weights=weights)
     patches = []
     for k in range(int(lab.max()) + 1 if len(lab) else 0):
         sel = np.flatnonzero(lab == k)
@@ -537,7 +648,7 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
                      "surfaces": len(surfaces), "mesh_vertices": int(len(v)), "mesh_faces": int(len(f)),
                      "J": J.tolist(), "max_shift_m": float(np.max(np.linalg.norm(vd - v, axis=1))),
                      "seconds_deform": round(t1 - t0, 3), "seconds_reject": round(t2 - t1, 3),
-                     "seconds_cluster": round(t3 - t2, 3)})
+                     "seconds_cluster": round(t3 - t2, 3), "angular_step_deg": round(float(np.degrees(step)), 4)})
     return patches
 
 
@@ -551,8 +662,13 @@ def scan_patches(scan, room_from_base, frame_polygon, height: float, params: Pat
     nrm = transform_normals(T, np.asarray(cloud.normals, dtype=np.float32))
     origin = apply_transform(T, np.asarray(scan.origin, dtype=np.float64).reshape(1, 3))[0]
     blind = blind_edge(cloud.points, params.blind_margin_deg) if params.blind_margin_deg > 0 else None
-    return extract_patches(pts, nrm, cloud.colors, frame_polygon, height, params, scan=scan.name, origin=origin,
-                           blind=blind, info=info)
+    out = extract_patches(pts, nrm, cloud.colors, frame_polygon, height, params, scan=scan.name, origin=origin,
+                          sensor=T[:3, 3].copy(), blind=blind, info=info)
+    if params.view_az_deg > 0 and out:
+        view = ScanView.from_scan(cloud.points, T, params.view_az_deg, params.view_el_deg)
+        for p in out:
+            p.view = view
+    return out
 
 
 def blind_edge(base_points, margin_deg: float = 1.0, quantile: float = 5e-4) -> np.ndarray:

@@ -54,7 +54,7 @@ from .inputs import ReconError, ScanInput, load_scan_inputs
 from .room_frame import FrameParams, RoomFrame, extract_room_frame, merge_scans
 from .scan_alignment import AlignmentParams, AlignmentResult, align_scans
 from .object_collider import ObjectParams, make_object_model, write_object
-from .object_seating import SeatingParams, add_support_surface, seat_on_support, support_top
+from .object_seating import SeatingParams, add_foot, add_support_surface, seat_on_support, support_top
 from .patch_extraction import PatchParams, scan_patches
 from .shell_texture import ShellTextureParams, plot_shell, texture_shell, write_texture_png
 from .stability_linking import LinkParams, link_patches
@@ -198,7 +198,8 @@ def _write_scene(out: Path, scans: Sequence[ScanInput], align: AlignmentResult, 
     return scene
 
 
-def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: ReconParams, say) -> dict:
+def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: ReconParams, say,
+                   background: np.ndarray) -> dict:
     """Thesis 3.3.5 (patches per scan), 3.3.6 (stable clusters of all scans' patches), 3.3.8 (mesh,
     texture, collider, mass per object), written into ``OBJECTS/<key>/`` (a new folder per result,
     so the scene in place keeps its files until the new scene.json replaces it)."""
@@ -212,6 +213,7 @@ def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: 
     t1 = time.perf_counter()
     link = link_patches(patches, frame.polygon, frame.height, params.linking, progress=say)
     t_link = time.perf_counter() - t1
+    plots.plot_objects(link.objects, background, out / PLOTS / "objects.png")
     folder = f"{OBJECTS}/{key[:12]}"
     staging = out / folder
     shutil.rmtree(staging, ignore_errors=True)
@@ -236,6 +238,7 @@ def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: 
             height = obj.support_height if top is None else top
             add_support_surface(models[obj.support], footprint, height, params.seating)
         seating[obj.id] = seat_on_support(models[obj.id], height, params.seating)
+        add_foot(models[obj.id], height, params.seating)
     written = []
     for k, obj in enumerate(link.objects):
         model = models[obj.id]
@@ -374,7 +377,7 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
             else:
                 cached = None
                 objects = _objects_stage(out, k_obj, scans, [frame.room_from_aligned @ W for W in align.poses],
-                                         frame, params, say)
+                                         frame, params, say, shown)
                 cache.put("objects", k_obj, objects)
             summary["stages"]["objects"] = {"reused": cached is not None, "seconds": round(time.perf_counter() - t0, 3),
                                             "metrics": {"objects": len(objects["objects"]),

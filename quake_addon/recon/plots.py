@@ -132,3 +132,25 @@ def plot_room_frame(frame, path) -> None:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     _save(plt, fig, path)
+
+
+def plot_objects(objects, background, path) -> None:
+    """The objects found (thesis Fig. 3.39): their points coloured by object, from above and from
+    the side, on the merged cloud (grey); ``objects``: items with ``id``, ``points`` (room frame),
+    ``support``."""
+    plt, fig = _figure(14, 6)
+    cmap = plt.get_cmap("tab20")
+    bg = background[_thin(len(background), 150_000)]
+    for k, (ax, (i, j), title) in enumerate(zip((fig.add_subplot(121), fig.add_subplot(122)),
+                                               ((0, 1), (0, 2)), ("from above", "from the side (x-z)"))):
+        ax.scatter(bg[:, i], bg[:, j], s=0.03, c="0.8", rasterized=True)
+        for n, o in enumerate(objects):
+            p = o.points[_thin(len(o.points), 20_000)]
+            ax.scatter(p[:, i], p[:, j], s=0.3, color=cmap(n % 20), rasterized=True)
+            c = np.median(o.points, axis=0)
+            if k == 0:
+                ax.annotate(o.id.replace("object_", ""), (c[i], c[j]), fontsize=7, ha="center",
+                            bbox=dict(boxstyle="round,pad=0.1", fc="white", alpha=0.7, lw=0))
+        ax.set_aspect("equal")
+        ax.set_title(f"{len(objects)} objects {title}", fontsize=10)
+    _save(plt, fig, path)

@@ -159,6 +159,7 @@ class LinkParams:
     surface_same_dz_m: float = 0.02
     fuse: bool = True
     blind_support: bool = True
+    fuse_hidden: float = 0.8
 
     @classmethod
     def thesis(cls, floor_gap_m: float = 0.15) -> "LinkParams":
@@ -405,6 +406,13 @@ class _Linker:
         self.owner = np.arange(n)                            # patch -> cluster id
         self._ctree: dict[int, tuple] = {}
         self._fuse_cache: dict[tuple, tuple[float, float]] = {}
+        views = {}
+        for pa in self.patches:
+            v = getattr(pa, "view", None)
+            if v is not None:
+                views.setdefault(id(v), v)
+        self.views = [views[k] for k in sorted(views, key=lambda k: min(
+            i for i, pa in enumerate(self.patches) if id(getattr(pa, "view", None)) == k))]
         self.zlow = np.zeros(n)
         for i, pa in enumerate(self.patches):
             pts = np.asarray(pa.points, dtype=np.float64)
@@ -668,6 +676,58 @@ class _Linker:
             self._fuse_cache[ck] = hit
         return hit
 
+    def _hidden_under(self, S: _Cluster, L: _Cluster) -> float:
+        """How much of S stands hidden under L: 0 unless S lies (``fuse_footprint`` of its voxels)
+        inside L's plan footprint, below L's top; then the fraction of S's ``cover_cell_m`` columns
+        whose space from S's top up to L's top (in the column and its neighbours, else L's typical
+        top) no scan saw through (fewer than two samples, every ``voxel_m``, seen free by any scan:
+        :meth:`~.patch_extraction.ScanView.free`).  A leg whose connection to the desk top above
+        it was hidden from every scan scores 1, a box under a table whose top some scan saw over
+        scores low.  0 without scan views."""
+        if not self.views:
+            return 0.0
+        ck = ("hidden", S.id, S.version, L.id, L.version)
+        hit = self._fuse_cache.get(ck)
+        if hit is not None:
+            return hit
+        p = self.p
+        _, spts, _, (skeys, stop) = self._tree(S.id)
+        _, lpts, lfoot, (lkeys, ltop) = self._tree(L.id)
+        out = 0.0
+        if len(lfoot) >= 3 and float(stop.max()) < float(np.percentile(ltop, 90)) and \
+                float(np.mean(points_in_polygon(spts[:, :2], lfoot))) >= p.fuse_footprint:
+            typical = float(np.percentile(ltop, 90))
+            best = np.full(len(skeys), -np.inf)
+            for dx in (-1, 0, 1):
+                for dy in (-1, 0, 1):
+                    q = skeys + dx * _CELL_STRIDE + dy
+                    i = np.clip(np.searchsorted(lkeys, q), 0, len(lkeys) - 1)
+                    best = np.maximum(best, np.where(lkeys[i] == q, ltop[i], -np.inf))
+            target = np.where(best > stop, best, typical)
+            # the xy of S's highest point in each column
+            cells = _cell_keys(spts[:, :2], p.cover_cell_m)
+            order = np.lexsort((spts[:, 2], cells))
+            last = np.ones(len(order), dtype=bool)
+            last[:-1] = cells[order][1:] != cells[order][:-1]
+            xy = spts[order][last, :2]
+            samples, owner = [], []
+            for k in range(len(skeys)):
+                zs = np.arange(stop[k] + p.fuse_max_gap_m, target[k] - p.fuse_max_gap_m, p.voxel_m)
+                if len(zs):
+                    samples.append(np.column_stack([np.repeat(xy[k:k + 1], len(zs), axis=0), zs]))
+                    owner.append(np.full(len(zs), k))
+            if samples:
+                smp, own = np.vstack(samples), np.concatenate(owner)
+                free = np.zeros(len(smp), dtype=bool)
+                for v in self.views:
+                    free |= v.free(smp, p.fuse_max_gap_m)
+                seen = np.bincount(own[free], minlength=len(skeys))
+                out = float(np.mean(seen < 2))
+            else:
+                out = 1.0                                      # S reaches L's top: nothing between
+        self._fuse_cache[ck] = out
+        return out
+
     def _same_top(self, S: _Cluster, L: _Cluster) -> bool:
         """Whether S and L have support surfaces at the same height (within ``surface_same_dz_m``)
         that touch in plan: one top seen in two parts (the two ends of a desk top seen from
@@ -716,6 +776,8 @@ class _Linker:
                             foot / p.fuse_footprint if touching else 0.0,
                             cover / p.fuse_cover if not rests else 0.0,
                             1.0 if touching and not rests and self._same_top(S, L) else 0.0)
+                if score < 1.0 and not rests and p.fuse_hidden <= 1.0:
+                    score = max(score, self._hidden_under(S, L) / p.fuse_hidden)
                 if score < 1.0 or (best is not None and score <= best[0]):
                     continue
                 if not self._union_stable(A, B):
