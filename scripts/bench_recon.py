@@ -13,7 +13,10 @@ The ground truth (true spot poses, room spec) is read only here, through
 Figures per room: seconds per stage; pose error per spot (max / mean position and rotation after
 the best rigid fit of the reconstruction's frame to the world) for the pose tree alone and after
 the pose graph; room frame corner errors, extra vertices, IoU, floor / ceiling / height errors;
-lights precision and recall.  The thesis' own variants side by side (alignment reused): the room
+lights precision and recall; objects: precision and recall against the true objects at 3-D box
+IoU 0.25 and 0.5 (ScanNet-style), fused and split pieces; the rest check (the scene built in
+Blender: worst object's displacement over 10 s without a quake); the free floor texels that keep
+a furniture colour before and after inpainting (``recon/evaluation_shell.py``).  The thesis' own variants side by side (alignment reused): the room
 frame from the whole cloud (``band_m = None``) and the lights from one panorama
 (``LightParams.thesis()``).  Real data: PCL's two-viewpoint room (``tests/data/scans``): fitness and
 RMSE of the registration, the result next to the odometry guess of PCL's NDT tutorial (scan 2 ->
@@ -112,7 +115,36 @@ def bench_room(room: str, data: Path, say) -> dict:
     res["thesis_frame"] = {k: t_err["frame"][k] for k in ("max_corner_error_m", "extra_vertices", "iou",
                                                           "height_error_m", "vertices")}
     res["thesis_lights"] = {k: t_err["lights"][k] for k in ("precision", "recall", "tp", "fp", "fn")}
+    if "objects" in err:
+        o = err["objects"]
+        res["objects"] = {"found": o["reconstructed"], "true": o["true"],
+                          **{th: {k: o[th][k] for k in ("precision", "recall", "missed", "extra")}
+                             for th in ("iou0.25", "iou0.5")},
+                          "fused": o["fused"], "split": o["split"]}
+        om = json.loads((out / "recon" / "objects.json").read_text())["result"]["metrics"]
+        res["objects_seconds"] = {k: v.get("seconds") for k, v in om.items()}
+    res["rest"] = rest_check(out, data / room / "rest")
+    from quake_addon.recon.evaluation_shell import floor_furniture_colour
+    fl = floor_furniture_colour(out, clouds, session / "room.json")
+    res["floor"] = {k: fl[k] for k in ("colour_raw", "colour_final", "colour_reference", "geometric_raw",
+                                       "geometric_kept", "free_texels")}
     return res
+
+
+def rest_check(scene: Path, exp: Path) -> dict:
+    """The reconstruction built in Blender: settle, the 10 s rest check, 1 s of shaking."""
+    import subprocess
+    shutil.rmtree(exp, ignore_errors=True)
+    record = ROOT / "samples" / "quakes" / "AA06EA01.csv"
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "build.py"), str(scene), "--quake", str(record),
+                        "--intensity", "5-", "--duration", "1", "--render", "none", "--out", str(exp)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        return {"error": r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit {r.returncode}"}
+    s = json.loads((exp / "summary.json").read_text())
+    return {"rest_max_displacement_mm": s["rest_max_displacement_mm"], "rest_ok": s["rest_ok"],
+            "worst": s.get("rest_worst_object"), "objects": len(s["objects"]),
+            "solver_iterations": s["simulation"]["solver_iterations"]}
 
 
 def bench_pcl() -> dict:
@@ -175,6 +207,17 @@ def main(argv=None) -> int:
           f"{'lights P/R':>9}  {'thesis lights':>17}  {'align':>5} {'fr+li':>5} {'total':>6}")
     for r in results["rooms"]:
         print(_row(r))
+    print("objects: found/true, P/R at box IoU 0.25 and 0.5, fused, split; rest check (mm); free floor texels with a "
+          "furniture colour before -> after inpainting (the measure's own false positives)")
+    for r in results["rooms"]:
+        if "objects" not in r:
+            continue
+        o, rest, fl = r["objects"], r["rest"], r["floor"]
+        print(f"{r['room']:<16} {o['found']:>2}/{o['true']:<2}  {o['iou0.25']['precision']:.2f}/{o['iou0.25']['recall']:.2f}"
+              f"  {o['iou0.5']['precision']:.2f}/{o['iou0.5']['recall']:.2f}  fused {len(o['fused'])} split "
+              f"{len(o['split'])}  rest {rest.get('rest_max_displacement_mm', float('nan')):.3f}  floor "
+              f"{100 * fl['colour_raw']:.1f} -> {100 * fl['colour_final']:.1f} % ({100 * fl['colour_reference']:.1f})  "
+              f"objects stage {r['seconds'].get('objects', 0):.1f} s")
     if "pcl_room_pair" in results:
         p = results["pcl_room_pair"]
         print(f"PCL room pair: fitness {p['fitness']:.3f}, rmse {100 * p['rmse_m']:.2f} cm; yaw {p['yaw_rad']:.4f} rad "

@@ -125,8 +125,11 @@ class PatchParams:
     rest_gap_m: float = 0.01
     rest_margin_m: float = 0.02
     blind_margin_deg: float = 1.0
-    range_tolerance: float = 2.0
-    range_normal_cos: float = 0.8
+    range_tolerance: float = 1.5
+    range_min_cos: float = 0.25
+    range_max_m: float = 0.08
+    range_normal_cos: float = 0.9
+    range_coplanar: float = 0.26
     view_az_deg: float = 1.0
     view_el_deg: float = 0.5
     density_range_m: float = 0.0
@@ -452,7 +455,8 @@ def interior_mask(points, vertices, faces, part, polygon, height: float,
 # ----------------------------------------------------------------------------------- clustering
 def euclidean_clusters(points, tolerance: float = 0.02, min_points: int = 100, max_points: int | None = None,
                        *, keep_pairs: Callable[[np.ndarray], np.ndarray] | None = None, radii=None,
-                       normals=None, normal_cos: float = -1.0, weights=None) -> np.ndarray:
+                       normals=None, normal_cos: float = -1.0, coplanar: float = 1.0,
+                       weights=None) -> np.ndarray:
     """PCL's Euclidean cluster extraction: labels (N,) of the connected components of the graph that
     joins every two points closer than ``tolerance`` (≤, as PCL's radius search), -1 for points in
     components of fewer than ``min_points`` (or more than ``max_points``) points.
@@ -488,8 +492,15 @@ def euclidean_clusters(points, tolerance: float = 0.02, min_points: int = 100, m
             i = np.repeat(far, cnt)
             extra = np.column_stack([np.minimum(i, j), np.maximum(i, j)])[i != j]
             if normals is not None and normal_cos > -1.0 and len(extra):
+                # only neighbours on one smooth surface: normals alike, each in the other's plane
                 nn = np.asarray(normals, dtype=np.float64)
-                extra = extra[np.einsum("ij,ij->i", nn[extra[:, 0]], nn[extra[:, 1]]) >= normal_cos]
+                a, b = extra[:, 0], extra[:, 1]
+                dv = pts[b] - pts[a]
+                dl = np.linalg.norm(dv, axis=1)
+                ok = (np.einsum("ij,ij->i", nn[a], nn[b]) >= normal_cos) & \
+                    (np.abs(np.einsum("ij,ij->i", nn[a], dv)) <= coplanar * dl) & \
+                    (np.abs(np.einsum("ij,ij->i", nn[b], dv)) <= coplanar * dl)
+                extra = extra[ok]
             if len(extra):
                 pairs = np.unique(np.vstack([pairs.reshape(-1, 2), extra]), axis=0)
     if keep_pairs is not None and len(pairs):
@@ -623,11 +634,15 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
         rng = np.linalg.norm(ip - np.asarray(centre, dtype=np.float64).reshape(1, 3), axis=1)
         if params.range_tolerance > 0:
             step = angular_step(pts, centre)
-            radii = np.maximum(params.tolerance_m, params.range_tolerance * step * rng)
+            ray = (ip - np.asarray(centre, dtype=np.float64).reshape(1, 3)) / np.maximum(rng, 1e-9)[:, None]
+            cos = np.abs(np.einsum("ij,ij->i", ray, inrm.astype(np.float64)))
+            radii = np.clip(params.range_tolerance * step * rng / np.maximum(cos, params.range_min_cos),
+                            params.tolerance_m, params.range_max_m)
         if params.density_range_m > 0:
             weights = (rng / params.density_range_m) ** 2
     lab = euclidean_clusters(ip, params.tolerance_m, params.min_points, keep_pairs=cut, radii=radii,
-                             normals=inrm, normal_cos=params.range_normal_cos, weights=weights)
+                             normals=inrm, normal_cos=params.range_normal_cos, coplanar=params.range_coplanar,
+                             weights=weights)
     patches = []
     for k in range(int(lab.max()) + 1 if len(lab) else 0):
         sel = np.flatnonzero(lab == k)

@@ -760,13 +760,21 @@ class _Linker:
         p = self.p
         while True:
             best = None
-            for (a, b), d in sorted(self.dist.items()):
+            for (a, b), d in self._fuse_candidates():
                 if a not in self.stable or b not in self.stable:
                     continue
                 A, B = self.clusters[a], self.clusters[b]
                 S, L = (A, B) if (len(A.keys), -A.id) <= (len(B.keys), -B.id) else (B, A)
                 rests = self._rests_on(S, L)
                 touching = d <= p.fuse_max_gap_m
+                if d > p.search_radius_m:                   # only a part hidden under the other
+                    if rests or p.fuse_hidden > 1.0:
+                        continue
+                    score = self._hidden_under(S, L) / p.fuse_hidden
+                    if score < 1.0 or (best is not None and score <= best[0]) or not self._union_stable(A, B):
+                        continue
+                    best = (score, L.id, S.id, 0.0, 0.0, 0.0)
+                    continue
                 if rests and not touching:
                     continue
                 near, foot, cover = self._fuse_stats(S, L, touching)
@@ -788,6 +796,23 @@ class _Linker:
             _, into, frm, near, foot, cover = best
             self._merge(into, frm, "fuse", 0.0, near=round(near, 4), footprint=round(foot, 4), cover=round(cover, 4))
             n += 1
+
+    def _fuse_candidates(self):
+        """The pairs of stable clusters that fusion looks at, with their MinDistance: those within
+        ``search_radius_m``, and (at infinite distance) those that overlap in plan with one below
+        the other's top (a leg under a desk top, its upper part unseen)."""
+        out = dict(self.dist)
+        if self.views and self.p.fuse_hidden <= 1.0:
+            ids = sorted(c for c in self.stable if c in self.clusters)
+            if len(ids) > 1:
+                lo = np.array([self.lo[self.clusters[c].members].min(axis=0) for c in ids])
+                hi = np.array([self.hi[self.clusters[c].members].max(axis=0) for c in ids])
+                ov = np.all((lo[:, None, :2] <= hi[None, :, :2]) & (hi[:, None, :2] >= lo[None, :, :2]), axis=2)
+                for i, j in zip(*np.nonzero(np.triu(ov, k=1))):
+                    k = (ids[i], ids[j])
+                    if k not in out:
+                        out[k] = np.inf
+        return sorted(out.items())
 
     # -- result
     def final_supports(self) -> dict[int, tuple]:
