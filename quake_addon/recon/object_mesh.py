@@ -71,7 +71,7 @@ takes the vertex normals as ``-grad d / |grad d|``.  Here, in order:
    trimesh, which checks ``is_watertight`` / ``is_winding_consistent``.
 9. **Simplification** (:func:`simplify_mesh`) to a triangle budget by quadric edge collapse
    (open3d's ``simplify_quadric_decimation``; not pymeshlab, after which a process can no longer
-   import bpy, and reconstruction shares processes with Blender); a result that is no longer
+   load Blender, and reconstruction shares processes with Blender); a result that is no longer
    watertight is retried with 1.5x and 2.5x the budget, at last the unsimplified mesh is kept.
    Budget: ``triangles_per_m2`` of surface clamped to ``[min_triangles, max_triangles]``.  A
    standalone headset's browser rendering at 72 fps handles a few hundred thousand triangles per
@@ -577,7 +577,7 @@ def _clean(mesh, min_fraction: float):
 def simplify_mesh(vertices, faces, target_faces: int) -> tuple[np.ndarray, np.ndarray, str]:
     """Quadric edge-collapse decimation to about ``target_faces`` triangles (open3d).
 
-    Not pymeshlab: a process that imported pymeshlab can no longer import bpy (two Embree
+    Not pymeshlab: a process that imported pymeshlab can no longer load Blender (two Embree
     builds), and reconstruction and the Blender runtime share processes (the demo, the add-on).
     Returns ``(vertices, faces, method)``.
     """

@@ -125,11 +125,17 @@ class PatchParams:
     rest_gap_m: float = 0.01
     rest_margin_m: float = 0.02
     blind_margin_deg: float = 1.0
-    range_tolerance: float = 1.5
-    range_min_cos: float = 0.25
+    range_tolerance: float = 2.0
+    range_min_cos: float = 1.0
     range_max_m: float = 0.08
-    range_normal_cos: float = 0.9
-    range_coplanar: float = 0.26
+    range_normal_cos: float = 0.8
+    range_coplanar: float = 1.0
+    valley_ratio: float = 0.15
+    valley_bin_m: float = 0.01
+    valley_width_m: float = 0.02
+    valley_flank_m: float = 0.08
+    valley_min_density: float = 20.0
+    valley_min_points: int = 300
     view_az_deg: float = 1.0
     view_el_deg: float = 0.5
     density_range_m: float = 0.0
@@ -184,8 +190,18 @@ class ScanView:
         ie = np.clip(np.floor((el - el0) / e_step).astype(np.int64), 0, n_el - 1)
         ranges = np.full(n_el * n_az, np.inf, dtype=np.float32)
         np.minimum.at(ranges, ie * n_az + ia, r.astype(np.float32))
-        return cls(np.asarray(room_from_base, dtype=np.float64), float(a_step), float(e_step), el0,
-                   ranges.reshape(n_el, n_az))
+        ranges = ranges.reshape(n_el, n_az)
+        # a direction counts as seen through only if its neighbours are too: the rays are discrete,
+        # and what lies between two of them (a leg between two scan lines) was not seen
+        grown = ranges.copy()
+        for de in (-1, 0, 1):
+            for da in (-1, 0, 1):
+                sh = np.roll(ranges, da, axis=1)
+                if de:
+                    sh = np.roll(sh, de, axis=0)
+                    sh[0 if de > 0 else -1, :] = np.inf
+                grown = np.minimum(grown, sh)
+        return cls(np.asarray(room_from_base, dtype=np.float64), float(a_step), float(e_step), el0, grown)
 
     def free(self, points, margin_m: float = 0.03) -> np.ndarray:
         """(N,) bool: the room-frame ``points`` that this scan saw through (every return in their
@@ -218,6 +234,7 @@ class Patch:
     origin: np.ndarray | None = None   # the scanner (sensor origin) in the room frame
     blind: np.ndarray | None = None    # (n,) bool: at the lower edge of the scanner's field of view
     view: ScanView | None = None       # what the scan saw (shared by the scan's patches)
+    apart: list[int] = dataclasses.field(default_factory=list)   # indices of this scan's patches cut from it at a gap
 
     @property
     def key(self) -> tuple[str, int]:
@@ -599,6 +616,73 @@ def _resting_cut(points: np.ndarray, surfaces: list[Surface], params: PatchParam
     return keep if masks else None
 
 
+def _valleys(coord: np.ndarray, params: PatchParams) -> list[tuple[float, float]]:
+    """Gaps across a cluster along one axis, best first: ``(ratio, position)`` of each window of
+    ``valley_width_m`` whose points per ``valley_bin_m`` are fewest in its neighbourhood relative
+    to the flanks of ``valley_flank_m`` on both sides (each at least ``valley_min_density`` per
+    bin, each side of the cut holding at least ``valley_min_points``), ratio at most
+    ``valley_ratio``."""
+    b = params.valley_bin_m
+    k = np.floor(coord / b).astype(np.int64)
+    k0 = int(k.min())
+    h = np.bincount(k - k0).astype(np.float64)
+    w = max(1, int(round(params.valley_width_m / b)))
+    f = max(1, int(round(params.valley_flank_m / b)))
+    if len(h) < 2 * f + w:
+        return []
+    c = np.concatenate([[0.0], np.cumsum(h)])
+    i = np.arange(f, len(h) - f - w + 1)
+    win = (c[i + w] - c[i]) / w
+    flank = np.minimum((c[i] - c[i - f]) / f, (c[i + w + f] - c[i + w]) / f)
+    ok = (flank >= params.valley_min_density) & (c[i] >= params.valley_min_points) & \
+        (c[-1] - c[i + w] >= params.valley_min_points)
+    ratio = np.where(ok, win / np.maximum(flank, 1e-9), np.inf)
+    out = []
+    for j in np.argsort(ratio, kind="stable"):
+        if ratio[j] > params.valley_ratio:
+            break
+        if any(abs(int(j) - o) < w + f for o, _, _ in out):   # one cut per gap
+            continue
+        out.append((int(j), float(ratio[j]), (k0 + i[j] + w / 2.0) * b))
+    return [(r, x) for _, r, x in out]
+
+
+def _split_at_valleys(points: np.ndarray, lab: np.ndarray, params: PatchParams, recluster):
+    """Pieces of furniture that touch (two desks back to back, 2 cm apart) are one Euclidean
+    cluster; in plan, along one of the room frame's axes, the cluster then shows a gap: a narrow
+    window with almost no points between two dense flanks, through every height (one object is
+    never hollow across its whole height and depth).  Each cluster is cut at its best gap that
+    separates it (the edges crossing the plane dropped, ``recluster(indices, axis, position)``),
+    and its parts again, until none separates at a gap whose density is at most ``valley_ratio`` of
+    its flanks'.  Returns the labels (by size) and, per label, the labels of the parts it was cut
+    from (the same cluster before cutting): pieces this scan saw apart."""
+    groups = [(np.flatnonzero(lab == k), k) for k in range(int(lab.max()) + 1)]
+    out = []
+    while groups:
+        sel, origin = groups.pop()
+        parts = None
+        if len(sel) >= 2 * params.valley_min_points:
+            cands = sorted((r, axis, x) for axis in (0, 1) for r, x in _valleys(points[sel, axis], params))
+            for _, axis, x in cands:
+                sub = recluster(sel, axis, x)
+                found = [sel[sub == k] for k in range(int(sub.max()) + 1)]
+                found = [q for q in found if len(q) >= params.min_points]
+                if len(found) >= 2:
+                    parts = found
+                    break
+        if parts is None:
+            out.append((sel, origin))
+        else:
+            groups.extend((q, origin) for q in parts)
+    n = len(points)
+    res = np.full(n, -1, dtype=np.int64)
+    out.sort(key=lambda g: (-len(g[0]), int(g[0].min())))
+    for k, (q, _) in enumerate(out):
+        res[q] = k
+    apart = [[j for j, (_, o) in enumerate(out) if o == origin and j != k] for k, (_, origin) in enumerate(out)]
+    return res, apart
+
+
 # ------------------------------------------------------------------------------------- patches
 def extract_patches(points, normals, colours, frame_polygon, height: float, params: PatchParams = PatchParams(),
                     *, scan: str = "", origin=None, sensor=None, blind=None,
@@ -643,6 +727,17 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
     lab = euclidean_clusters(ip, params.tolerance_m, params.min_points, keep_pairs=cut, radii=radii,
                              normals=inrm, normal_cos=params.range_normal_cos, coplanar=params.range_coplanar,
                              weights=weights)
+    if params.valley_ratio > 0 and len(lab):
+        def recluster(sel, axis, at):
+            def keep(pr):
+                ok = (ip[sel[pr[:, 0]], axis] - at) * (ip[sel[pr[:, 1]], axis] - at) >= 0
+                return ok & cut(sel[pr]) if cut is not None else ok
+            return euclidean_clusters(ip[sel], params.tolerance_m, 1, keep_pairs=keep,
+                                      radii=None if radii is None else radii[sel], normals=inrm[sel],
+                                      normal_cos=params.range_normal_cos, coplanar=params.range_coplanar)
+        lab, apart = _split_at_valleys(ip, lab, params, recluster)
+    else:
+        apart = [[] for _ in range(int(lab.max()) + 1 if len(lab) else 0)]
     patches = []
     for k in range(int(lab.max()) + 1 if len(lab) else 0):
         sel = np.flatnonzero(lab == k)
@@ -650,7 +745,8 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
         patches.append(Patch(scan=scan, index=k, points=pts[g], normals=nrm[g],
                              colours=None if colours is None else np.asarray(colours)[g],
                              origin=None if origin is None else np.asarray(origin, dtype=np.float64).reshape(3),
-                             blind=None if blind is None else np.asarray(blind, dtype=bool)[g]))
+                             blind=None if blind is None else np.asarray(blind, dtype=bool)[g],
+                             apart=list(apart[k])))
     for s, m in zip(surfaces, members):                 # each surface to the patch holding most of it
         lm = lab[m]
         lm = lm[lm >= 0]

@@ -28,6 +28,8 @@ from .pose_tree import (EdgeResult, PoseTreeParams, compose_tree_poses, edge_fla
 
 __all__ = ["AlignmentParams", "AlignmentResult", "align_scans"]
 
+POSE_DECIMALS = 10          # poses are rounded to 1e-10 (see align_scans)
+
 
 @dataclasses.dataclass(frozen=True)
 class AlignmentParams:
@@ -210,5 +212,8 @@ def align_scans(scans: Sequence[ScanInput], params: AlignmentParams = AlignmentP
                                                               for w in why)
     for name, why in suspicious.items():
         _say(progress, f"align: check the pose of {name}: {'; '.join(why)}")
-    return AlignmentResult(names, root, W @ C, W_tree @ C, ceilings, C, D, M, T_coarse, tree, edge_out,
-                           suspicious, secs)
+    # open3d's threaded ICP sums in thread order, so its last bits vary from run to run; rounded to
+    # 1e-10 (far below the scanner's noise) the poses repeat exactly, and so does everything built
+    # on them (patch membership, object meshes): the same inputs give the same scene
+    return AlignmentResult(names, root, np.round(W @ C, POSE_DECIMALS), np.round(W_tree @ C, POSE_DECIMALS),
+                           ceilings, C, D, M, T_coarse, tree, edge_out, suspicious, secs)

@@ -254,6 +254,33 @@ def _hull(xy) -> np.ndarray:
     return convex_hull_2d(g * 0.005)
 
 
+def _min_area_rectangle(hull: np.ndarray, axis_slack: float = 0.1) -> np.ndarray:
+    """The smallest-area rectangle (4 x 2, CCW) holding a convex polygon (rotating calipers: one
+    side lies on a hull edge), or the one along the room frame's axes when that is at most
+    ``axis_slack`` bigger (furniture mostly stands along the walls, and a hull whose corner is
+    missing tilts the smallest one).  The plan extent of a top whose corner was not seen."""
+    h = np.asarray(hull, dtype=np.float64)
+    if len(h) < 3:
+        return h
+    e = np.roll(h, -1, axis=0) - h
+    ang = np.unique(np.mod(np.arctan2(e[:, 1], e[:, 0]), np.pi / 2))
+    best = None
+    for a in ang:
+        c, s = np.cos(a), np.sin(a)
+        R = np.array([[c, s], [-s, c]])
+        q = h @ R.T
+        lo, hi = q.min(axis=0), q.max(axis=0)
+        area = float(np.prod(hi - lo))
+        if best is None or area < best[0] - 1e-12:
+            best = (area, R, lo, hi)
+    _, R, lo, hi = best
+    lo0, hi0 = h.min(axis=0), h.max(axis=0)
+    if float(np.prod(hi0 - lo0)) <= (1.0 + axis_slack) * best[0]:   # the room's axes (Manhattan) when nearly as good
+        R, lo, hi = np.eye(2), lo0, hi0
+    box = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    return box @ R
+
+
 def _com_inside(com: np.ndarray, support_xy: np.ndarray, tol: float, footprint=None,
                 min_width: float = 0.0) -> tuple[bool, np.ndarray]:
     hull = _hull(support_xy)
@@ -678,7 +705,8 @@ class _Linker:
 
     def _hidden_under(self, S: _Cluster, L: _Cluster) -> float:
         """How much of S stands hidden under L: 0 unless S lies (``fuse_footprint`` of its voxels)
-        inside L's plan footprint, below L's top; then the fraction of S's ``cover_cell_m`` columns
+        inside L's plan extent (the smallest rectangle around its footprint: a desk top whose
+        corner no scan saw still covers the leg there), below L's top; then the fraction of S's ``cover_cell_m`` columns
         whose space from S's top up to L's top (in the column and its neighbours, else L's typical
         top) no scan saw through (fewer than two samples, every ``voxel_m``, seen free by any scan:
         :meth:`~.patch_extraction.ScanView.free`).  A leg whose connection to the desk top above
@@ -695,7 +723,7 @@ class _Linker:
         _, lpts, lfoot, (lkeys, ltop) = self._tree(L.id)
         out = 0.0
         if len(lfoot) >= 3 and float(stop.max()) < float(np.percentile(ltop, 90)) and \
-                float(np.mean(points_in_polygon(spts[:, :2], lfoot))) >= p.fuse_footprint:
+                float(np.mean(points_in_polygon(spts[:, :2], _min_area_rectangle(lfoot)))) >= p.fuse_footprint:
             typical = float(np.percentile(ltop, 90))
             best = np.full(len(skeys), -np.inf)
             for dx in (-1, 0, 1):
