@@ -110,7 +110,7 @@ def bench_room(room: str, data: Path, say) -> dict:
     (thesis_out / "recon").mkdir(parents=True)
     shutil.copy(out / "recon" / "align.json", thesis_out / "recon" / "align.json")
     params = ReconParams(frame=dataclasses.replace(ReconParams().frame, band_m=None), lights=LightParams.thesis())
-    reconstruct([clouds], thesis_out, params=params, progress=None)
+    reconstruct([clouds], thesis_out, params=params, until="lights", progress=None)
     t_err = evaluation.scene_errors(load_scene_model(thesis_out), clouds, session / "room.json")
     res["thesis_frame"] = {k: t_err["frame"][k] for k in ("max_corner_error_m", "extra_vertices", "iou",
                                                           "height_error_m", "vertices")}
@@ -196,6 +196,7 @@ def main(argv=None) -> int:
     for room in rooms:
         say(f"{room}: reconstructing")
         results["rooms"].append(bench_room(room, data, say))
+        write_json_atomic(data / "results.json", json_safe(results))      # a room at a time: nothing lost
     if not args.no_pcl:
         results["pcl_room_pair"] = bench_pcl()
     write_json_atomic(data / "results.json", json_safe(results))
