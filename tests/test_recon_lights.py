@@ -123,6 +123,55 @@ def test_bright_wall_patch_rejected_by_laser(tiny):
     assert pr["recall"] == 1.0 and pr["precision"] == 1.0
 
 
+def _paint_ceiling_disc(scan, T, centre, radius, z, factor):
+    """A copy of the scan whose panorama has a disc on the ceiling plane ``factor`` times the ceiling's
+    median brightness there (not saturated: a sunlit or pale patch, not a lamp)."""
+    pano = dict(scan.panorama)
+    lin = pano["linear"].copy()
+    h = lin.shape[0]
+    theta, phi = equirect_directions(2 * h, h)
+    th, ph = np.meshgrid(theta, phi)
+    d = np.stack([np.cos(ph) * np.cos(th), np.cos(ph) * np.sin(th), np.sin(ph)], axis=-1).reshape(-1, 3)
+    d_room = d @ T[:3, :3].T
+    s = apply_transform(T, pano["centre"].reshape(1, 3))[0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (z - s[2]) / d_room[:, 2]
+    hit = s + t[:, None] * d_room
+    up = t > 0
+    on = up & (np.hypot(hit[:, 0] - centre[0], hit[:, 1] - centre[1]) <= radius)
+    flat = lin.reshape(-1, 3)
+    ring = up & (np.hypot(hit[:, 0] - centre[0], hit[:, 1] - centre[1]) <= 3 * radius) & ~on
+    flat[on] = factor * np.median(flat[ring], axis=0)
+    pano["linear"] = lin
+    return FakeScan(scan.name, scan.cloud, pano), int(on.sum())
+
+
+def test_a_pale_ceiling_patch_is_not_a_lamp(tiny):
+    """A lamp emits: the camera, exposed for the room, clips it.  A disc only four times as bright as
+    the ceiling around it (the brightest blotch of a dark room's ceiling, as in the bedroom preset
+    with no lamp, where 60 % of the maximum is that blotch: here the threshold is lowered to let
+    it through) passes the threshold, the size and the shape tests, and is rejected as ``dim``;
+    the real lamp is still found."""
+    lamp = tiny["lights"][0]
+    centre = (lamp[0] + 0.8 if lamp[0] < 1.2 else lamp[0] - 0.8, lamp[1])
+    painted = []
+    for s, T in zip(tiny["scans"], tiny["poses"]):
+        fake, n = _paint_ceiling_disc(s, T, centre, 0.12, tiny["z_max"], 4.0)
+        assert n > 0
+        painted.append(fake)
+    near = lambda xy: math.hypot(xy[0] - centre[0], xy[1] - centre[1]) < 0.1      # noqa: E731
+    low = dict(threshold_fraction=0.005, min_contrast=1.5)
+    off = detect_lights(painted, tiny["poses"], tiny["polygon"], tiny["z_max"], LightParams(emitter_check=False,
+                                                                                         **low))
+    assert any(near(li["position"]) for li in off.lights)          # without the emitter test: a lamp
+    det = detect_lights(painted, tiny["poses"], tiny["polygon"], tiny["z_max"], LightParams(**low))
+    assert not any(near(li["position"]) for li in det.lights)
+    assert any(r["reason"] == "dim" and near(r["position"]) for r in det.rejected)
+    pr = light_precision_recall([li["position"][:2] for li in det.lights], tiny["lights"])
+    assert pr["precision"] == 1.0 and pr["recall"] == 1.0
+    assert det.lights[0]["saturated_fraction"] > 0.5
+
+
 def test_thesis_single_panorama_mode(tiny):
     det = detect_lights(tiny["scans"], tiny["poses"], tiny["polygon"], tiny["z_max"], LightParams(composite=False))
     # Eq. 3.15: spot_00 stands nearer the middle of the room, so its projection is the sharper one

@@ -145,13 +145,29 @@ def test_min_area_rectangle_of_a_rotated_rectangle():
     assert centre == pytest.approx([2.0, 1.0], abs=1e-6)
 
 
+def test_object_frame_keeps_the_room_axes_for_a_footprint_with_a_missing_corner():
+    # a 0.6 x 0.6 m cabinet with two opposite corners unseen (35 cm triangles cut off): the seen
+    # footprint's smallest rectangle is turned 45° and only 17 % smaller than the room-axis one
+    rng = np.random.default_rng(2)
+    xy = rng.uniform(0.0, 0.6, (4000, 2))
+    xy = xy[np.abs(xy[:, 0] - xy[:, 1]) <= 0.25]
+    pts = np.column_stack([xy, rng.uniform(0.0, 1.7, len(xy))])
+    _, angle, _ = min_area_rectangle(xy)
+    assert abs(abs(math.degrees(angle)) - 45.0) < 2.0          # the smallest rectangle is turned
+    f = object_frame(pts)
+    assert min(abs(f.yaw), abs(abs(f.yaw) - math.pi / 2)) < 1e-9  # the object frame is the room's
+    assert f.location[:2] == pytest.approx([0.3, 0.3], abs=0.01)
+    assert object_frame(pts, MeshParams(axis_slack=0.0)).yaw == pytest.approx(angle)
+
+
 def test_object_frame_follows_a_turned_object(scans):
     p = scans["box_1"][0]
-    f0 = object_frame(p)
+    smallest = MeshParams(axis_slack=0.0)          # the minimum-area rectangle, no room-axis preference
+    f0 = object_frame(p, smallest)
     yaw = 0.5
     c, s = math.cos(yaw), math.sin(yaw)
     R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    f1 = object_frame((p - [2.1, 0.35, 0]) @ R.T + [1.0, 1.0, 0.0])
+    f1 = object_frame((p - [2.1, 0.35, 0]) @ R.T + [1.0, 1.0, 0.0], smallest)
     d = (f1.yaw - f0.yaw - yaw + math.pi / 2) % math.pi - math.pi / 2
     assert abs(d) < 1e-6
     assert f1.size_xy == pytest.approx(f0.size_xy, abs=1e-9)

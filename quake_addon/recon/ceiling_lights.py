@@ -58,7 +58,11 @@ What this module does (:func:`detect_lights`):
    [``min_area_m2``, ``max_area_m2``]),
    ``margin`` (touches the band of ``margin_m`` along the walls, with ``reject_margin``), ``thin``
    (narrower than ``min_width_m``: slivers along a wall), ``shape`` (solidity below
-   ``min_solidity`` or fill of its bounding box below ``min_fill``: lamps are discs and rectangles).
+   ``min_solidity`` or fill of its bounding box below ``min_fill``: lamps are discs and rectangles),
+   ``dim`` (with ``emitter_check``: fewer than ``min_saturated_fraction`` of its seen texels
+   clipped by the camera and a mean brightness under ``min_emitter_contrast`` times the median
+   ceiling: a lamp emits, and a camera exposed for the room clips it; in a room without a lamp
+   the 60 %-of-maximum threshold otherwise finds its brightest blotches).
    Saturated texels count as bright whenever they are ``min_contrast`` times the median ceiling
    (a clipped value is only a lower bound, and clip levels differ between the frames).
 6. With ``complete_unseen`` a blob is grown into the texels no scan's camera saw (the polar caps)
@@ -84,13 +88,14 @@ Parameters (:class:`LightParams`, defaults in brackets):
 - threshold: ``threshold_fraction`` [0.6], ``max_percentile`` [99.9], ``min_contrast`` [2],
   ``smooth_px`` [1];
 - blob tests: ``min_area_m2`` [0.005], ``max_area_m2`` [2], ``min_width_m`` [0.05],
-  ``min_solidity`` [0.8], ``min_fill`` [0.6], ``reject_margin`` [True], ``laser_min_fraction``
+  ``min_solidity`` [0.8], ``min_fill`` [0.6], ``emitter_check`` [True], ``min_saturated_fraction``
+  [0.2], ``min_emitter_contrast`` [8], ``reject_margin`` [True], ``laser_min_fraction``
   [0.5], ``complete_unseen`` [True], ``protrusion_m`` [0.025];
 - the lights: ``drop_m`` [0.05], ``panel_aspect`` [1.5], ``panel_fill`` [0.89], ``power_per_m2``
   [300], ``power_min_w`` [10], ``power_max_w`` [200].
 
 :meth:`LightParams.thesis` gives the thesis' method (one panorama on the ceiling plane, no laser
-test, no margin, no size or shape test).
+test, no margin, no size, shape or emitter test).
 
 Coordinates: everything is in the room frame (Z up, floor z = 0, ceiling z = z_max).  Image row j,
 column i of the grid is the texel centred at (x0 + (i + ½) t, y0 + (j + ½) t) with ``grid`` =
@@ -111,7 +116,7 @@ from .panorama_views import exposure_gains, view_resolution
 __all__ = ["LightParams", "LightDetection", "detect_lights", "plot_lights", "ceiling_resolution"]
 
 LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
-REASONS = ("laser", "small", "large", "margin", "thin", "shape")
+REASONS = ("laser", "small", "large", "margin", "thin", "shape", "dim")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,6 +143,9 @@ class LightParams:
     min_width_m: float = 0.05
     min_solidity: float = 0.8
     min_fill: float = 0.6
+    emitter_check: bool = True
+    min_saturated_fraction: float = 0.2
+    min_emitter_contrast: float = 8.0
     reject_margin: bool = True
     laser_min_fraction: float = 0.5
     complete_unseen: bool = True
@@ -154,7 +162,7 @@ class LightParams:
         """The thesis' method: one panorama, the ceiling plane, threshold and blobs, nothing rejected."""
         base = dict(composite=False, margin_m=0.0, laser_check=False, surface_from_laser=False,
                     min_contrast=0.0, min_area_m2=0.0, max_area_m2=math.inf, min_width_m=0.0,
-                    min_solidity=0.0, min_fill=0.0, reject_margin=False, complete_unseen=False,
+                    min_solidity=0.0, min_fill=0.0, reject_margin=False, complete_unseen=False, emitter_check=False,
                     smooth_px=0)
         base.update(overrides)
         return cls(**base)
@@ -536,6 +544,7 @@ def detect_lights(scans: Sequence, room_from_base: Sequence, polygon, z_max: flo
     laser_img = full(laser_t, False)
     seen_img = full(seen, False)
     inner_img = full(inner_in, False)
+    sat_img = full(sat_t, False)
     source = full(src_in.astype(np.int32), np.int32(-1))
     inside_img = inside.reshape(ny, nx)
     # blobs: 8-connected bright texels, grown into the unseen texels where the laser finds the
@@ -599,11 +608,15 @@ def detect_lights(scans: Sequence, room_from_base: Sequence, polygon, z_max: flo
         if reason is None and (g["solidity"] < params.min_solidity or g["fill"] < params.min_fill):
             reason = "shape"
         cx_, cy_ = (float(v) for v in g["centroid"])
+        sat_frac = float(sat_img[rr, cc][seen_px].mean()) if seen_px.any() else 0.0
+        bl = lum_img[rr, cc][seen_px]
+        brightness = float(bl.mean()) if bl.size else float("nan")
+        if reason is None and params.emitter_check and sat_frac < params.min_saturated_fraction \
+                and not brightness >= params.min_emitter_contrast:
+            reason = "dim"
         if reason is None:
             ident = f"light_{k_light:02d}"
             k_light += 1
-            bl = lum_img[rr, cc][seen_px]
-            brightness = float(bl.mean()) if bl.size else float("nan")
             aspect = g["length"] / max(g["width"], 1e-9)
             shape = "panel" if (aspect > params.panel_aspect or g["fill"] > params.panel_fill) else "disc"
             power = float(np.clip(params.power_per_m2 * g["area"], params.power_min_w, params.power_max_w))
@@ -611,13 +624,14 @@ def detect_lights(scans: Sequence, room_from_base: Sequence, polygon, z_max: flo
                            "size": math.sqrt(g["area"] / math.pi), "area_m2": g["area"], "shape": shape,
                            "extent": (g["length"], g["width"], g["yaw"]), "brightness": brightness,
                            "power_w": power, "solidity": g["solidity"], "fill": g["fill"],
-                           "unseen_fraction": float(unseen_img[rr, cc].mean())})
+                           "unseen_fraction": float(unseen_img[rr, cc].mean()), "saturated_fraction": sat_frac})
         else:
             ident = f"blob_{blob_no:02d}"
             blob_no += 1
             counts[reason] += 1
             rejected.append({"id": ident, "position": (cx_, cy_), "area_m2": g["area"], "reason": reason,
-                             "solidity": g["solidity"], "fill": g["fill"], "laser_fraction": laser_frac})
+                             "solidity": g["solidity"], "fill": g["fill"], "laser_fraction": laser_frac,
+                             "saturated_fraction": sat_frac, "brightness": brightness})
         if reason != "small" or g["area"] >= 0.25 * params.min_area_m2:
             outlines[ident] = _outline(rr, cc, t, lo)
 

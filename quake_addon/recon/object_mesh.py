@@ -13,7 +13,10 @@ takes the vertex normals as ``-grad d / |grad d|``.  Here, in order:
    rectangle around the points' footprint (XY convex hull, rotating calipers) at the height of
    the object's bottom (:func:`object_bottom`); X runs along the rectangle's longer side.  The
    pose (object -> room) is then a yaw and a translation, and boxes axis-aligned in object space
-   hug the object.
+   hug the object.  When the rectangle along the room frame's axes is at most ``axis_slack``
+   bigger, it is taken instead (:func:`footprint_rectangle`): furniture mostly stands along the
+   walls, and a footprint with a corner no scan saw tilts the smallest rectangle (a fridge in a
+   corner came out turned 44°, its boxes bulging into the counter beside it).
 2. **Field** (:func:`kernel_field`): the kernel sum on a regular grid of spacing
    ``voxel_sigmas * sigma`` (1 cm) around the points, every point splatted into the voxels within
    its cut-off.  The kernel factorises per axis, so a point's weights are the outer product of
@@ -98,7 +101,8 @@ smallest density, as a fraction of the median, a point is weighted by.
 ``fill_interior`` = True, ``carve_rays`` = 8, ``carve_cone_deg`` = 35.0, ``carve_max_m`` = 1.0,
 ``carve_min_edge_sigmas`` = 1.0, ``carve_min_coherence`` = 0.9, ``carve_min_rays`` = 1,
 ``carve_dilate_voxels`` = 1, ``open_voxels`` = 2 -- interior fill and free-space carving (6.).
-``bottom_rank`` = 20 -- the object's bottom is its 20th-lowest point (7.).
+``bottom_rank`` = 20 -- the object's bottom is its 20th-lowest point (7.); ``axis_slack`` = 0.25 --
+the room's axes for the object frame when their rectangle is at most 25 % bigger (1.).
 ``min_component_fraction`` = 0.05 -- smaller components are dropped (8.).
 ``max_triangles`` = 6000, ``min_triangles`` = 800, ``triangles_per_m2`` = 4000.0 -- the triangle
 budget (9.).
@@ -130,7 +134,7 @@ from scipy.spatial import ConvexHull, QhullError
 from ..geometry import convex_hull_2d
 
 __all__ = ["MeshParams", "ObjectFrame", "KernelField", "ObjectMesh", "object_frame", "object_bottom",
-           "min_area_rectangle",
+           "footprint_rectangle", "min_area_rectangle",
            "sheet_density", "kernel_field", "reconstruct_mesh", "simplify_mesh"]
 
 
@@ -155,6 +159,7 @@ class MeshParams:
     carve_dilate_voxels: int = 1
     open_voxels: int = 2
     bottom_rank: int = 20
+    axis_slack: float = 0.25
     min_component_fraction: float = 0.05
     merge_fraction: float = 1.0
     max_triangles: int = 6000
@@ -266,6 +271,19 @@ def min_area_rectangle(points_xy) -> tuple[np.ndarray, float, np.ndarray]:
     return centre, a, np.array([su, sv])
 
 
+def footprint_rectangle(points_xy, axis_slack: float = 0.0) -> tuple[np.ndarray, float, np.ndarray]:
+    """:func:`min_area_rectangle`, or the rectangle along the room frame's axes when its area is at
+    most ``axis_slack`` (a fraction) bigger; the same ``(centre, angle, size)``."""
+    p = np.asarray(points_xy, np.float64)[:, :2]
+    centre, angle, size = min_area_rectangle(p)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    ext = hi - lo
+    if axis_slack > 0 and float(np.prod(ext)) <= (1.0 + axis_slack) * float(np.prod(size)):
+        angle = 0.0 if ext[0] >= ext[1] else math.pi / 2
+        return (lo + hi) / 2, angle, np.sort(ext)[::-1]
+    return centre, angle, size
+
+
 def object_bottom(points, params: MeshParams = MeshParams()) -> float:
     """Height of the object's bottom: the ``bottom_rank``-th lowest point (robust to a few stray
     low returns, and unlike a percentile it stays at the feet of a desk whose legs hold few
@@ -281,7 +299,7 @@ def object_frame(points, params: MeshParams = MeshParams()) -> ObjectFrame:
     p = np.asarray(points, np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or len(p) < 4:
         raise ValueError(f"an object needs at least 4 points (N, 3), got shape {p.shape}")
-    centre, angle, size = min_area_rectangle(p[:, :2])
+    centre, angle, size = footprint_rectangle(p[:, :2], params.axis_slack)
     bottom = object_bottom(p, params)
     return ObjectFrame(yaw=float(angle), location=(float(centre[0]), float(centre[1]), bottom),
                        size_xy=(float(size[0]), float(size[1])))

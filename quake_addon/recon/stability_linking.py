@@ -114,6 +114,7 @@ import numpy as np
 
 from ..geometry import (convex_hull_2d, distance_to_edges, distance_to_polygon, points_in_polygon, polygon_area,
                         polygon_min_width, signed_distance_to_polygon)
+from .object_mesh import footprint_rectangle
 from .patch_extraction import Patch, Surface
 
 __all__ = ["LinkParams", "LinkedObject", "LinkResult", "centre_of_mass", "support_polygon", "is_stable",
@@ -255,30 +256,16 @@ def _hull(xy) -> np.ndarray:
 
 
 def _min_area_rectangle(hull: np.ndarray, axis_slack: float = 0.1) -> np.ndarray:
-    """The smallest-area rectangle (4 x 2, CCW) holding a convex polygon (rotating calipers: one
-    side lies on a hull edge), or the one along the room frame's axes when that is at most
-    ``axis_slack`` bigger (furniture mostly stands along the walls, and a hull whose corner is
-    missing tilts the smallest one).  The plan extent of a top whose corner was not seen."""
+    """The rectangle (4 x 2, CCW) of :func:`.object_mesh.footprint_rectangle` around a convex
+    polygon: the smallest, or the one along the room frame's axes when that is at most
+    ``axis_slack`` bigger.  The plan extent of a top whose corner was not seen."""
     h = np.asarray(hull, dtype=np.float64)
     if len(h) < 3:
         return h
-    e = np.roll(h, -1, axis=0) - h
-    ang = np.unique(np.mod(np.arctan2(e[:, 1], e[:, 0]), np.pi / 2))
-    best = None
-    for a in ang:
-        c, s = np.cos(a), np.sin(a)
-        R = np.array([[c, s], [-s, c]])
-        q = h @ R.T
-        lo, hi = q.min(axis=0), q.max(axis=0)
-        area = float(np.prod(hi - lo))
-        if best is None or area < best[0] - 1e-12:
-            best = (area, R, lo, hi)
-    _, R, lo, hi = best
-    lo0, hi0 = h.min(axis=0), h.max(axis=0)
-    if float(np.prod(hi0 - lo0)) <= (1.0 + axis_slack) * best[0]:   # the room's axes (Manhattan) when nearly as good
-        R, lo, hi = np.eye(2), lo0, hi0
-    box = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
-    return box @ R
+    centre, angle, size = footprint_rectangle(h, axis_slack)
+    u = np.array([np.cos(angle), np.sin(angle)]) * size[0] / 2
+    v = np.array([-np.sin(angle), np.cos(angle)]) * size[1] / 2
+    return np.array([centre - u - v, centre + u - v, centre + u + v, centre - u + v])
 
 
 def _com_inside(com: np.ndarray, support_xy: np.ndarray, tol: float, footprint=None,
