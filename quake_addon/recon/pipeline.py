@@ -34,9 +34,11 @@ import fcntl
 import hashlib
 import json
 import math
+import os
 import shutil
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -219,14 +221,23 @@ def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: 
     shutil.rmtree(staging, ignore_errors=True)
     t2 = time.perf_counter()
     sizes = {p.key: len(p.points) for p in patches}
-    models = {}
-    for k, obj in enumerate(link.objects):
+
+    def model_of(obj):
         # an object's points are its patches' points, one after the other: index ranges per patch
         bounds = np.cumsum([0] + [sizes[pk] for pk in obj.patches])
         per_patch = [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
-        models[obj.id] = make_object_model(obj.points, obj.normals, obj.colours, per_patch, params.objects)
-        say(f"objects: {obj.id}: {len(obj.points):,} points, {models[obj.id].triangle_count} triangles "
-            f"({k + 1}/{len(link.objects)}, {time.perf_counter() - t2:.1f} s)")
+        return make_object_model(obj.points, obj.normals, obj.colours, per_patch, params.objects)
+
+    # objects are independent, and their fields, marching cubes and decimation mostly run outside
+    # the GIL: two threads (the largest first, so that neither waits for the other at the end);
+    # each object's model is computed alone, so the result does not depend on the threads
+    order = sorted(link.objects, key=lambda o: (-len(o.points), o.id))
+    models = {}
+    with ThreadPoolExecutor(max_workers=max(1, min(2, os.cpu_count() or 1))) as pool:
+        for k, (obj, model) in enumerate(zip(order, pool.map(model_of, order))):
+            models[obj.id] = model
+            say(f"objects: {obj.id}: {len(obj.points):,} points, {model.triangle_count} triangles "
+                f"({k + 1}/{len(order)}, {time.perf_counter() - t2:.1f} s)")
     seating = {}
     # lowest first: a box is then seated on a desk that already stands on the floor, at the height
     # of the desk's own collider top under the box, and the desk gets a surface there
