@@ -132,12 +132,12 @@ def bench_room(room: str, data: Path, say) -> dict:
 
 
 def rest_check(scene: Path, exp: Path) -> dict:
-    """The reconstruction built in Blender: settle, the 10 s rest check, 1 s of shaking."""
+    """The reconstruction built in Blender: settle, the 10 s rest check, 3 s of shaking."""
     import subprocess
     shutil.rmtree(exp, ignore_errors=True)
     record = ROOT / "samples" / "quakes" / "AA06EA01.csv"
     r = subprocess.run([sys.executable, str(ROOT / "scripts" / "build.py"), str(scene), "--quake", str(record),
-                        "--intensity", "5-", "--duration", "1", "--render", "none", "--out", str(exp)],
+                        "--intensity", "5-", "--duration", "3", "--render", "none", "--out", str(exp)],
                        capture_output=True, text=True)
     if r.returncode != 0:
         return {"error": r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit {r.returncode}"}
