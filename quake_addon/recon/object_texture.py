@@ -27,9 +27,11 @@ color of points similar to Eq. (3.17)."  Here:
 
 Parameters (:class:`TextureParams`)
 -----------------------------------
-``texel_m`` = 0.005
-    texel edge on the surface (m): about the scanner's point spacing at 1-2 m
-    (0.25 degree steps), finer than the colour kernel, so the texture does not lose detail.
+``texel_m`` = 0.01
+    texel edge on the surface (m): half the colour kernel's sigma.  A kernel-weighted colour
+    (sigma = 2 cm) holds no detail finer than about sigma, so texels of sigma / 2 sample it
+    fully (5 mm texels, the scanner's point spacing at 1-2 m, are four times as many texels of
+    the same picture).
 ``max_size`` = 2048
     largest atlas edge (texels); WebGL 2 guarantees 2048, and ~20 such textures stay within a
     headset's texture memory.
@@ -65,7 +67,7 @@ __all__ = ["TextureParams", "ObjectTexture", "make_texture", "atlas", "texel_pos
 class TextureParams:
     """Settings of the object texture (thesis 3.3.8); see the module docstring for each one."""
 
-    texel_m: float = 0.005
+    texel_m: float = 0.01
     max_size: int = 2048
     padding: int = 4
     dilate_texels: int = 4

@@ -519,7 +519,10 @@ def euclidean_clusters(points, tolerance: float = 0.02, min_points: int = 100, m
                     (np.abs(np.einsum("ij,ij->i", nn[b], dv)) <= coplanar * dl)
                 extra = extra[ok]
             if len(extra):
-                pairs = np.unique(np.vstack([pairs.reshape(-1, 2), extra]), axis=0)
+                # unique pairs, lexicographic: one int64 key per pair sorts ~10x faster than rows
+                key = np.unique(np.concatenate([pairs.reshape(-1, 2) @ np.array([n, 1], dtype=np.int64),
+                                                extra @ np.array([n, 1], dtype=np.int64)]))
+                pairs = np.column_stack([key // n, key % n])
     if keep_pairs is not None and len(pairs):
         pairs = pairs[keep_pairs(pairs)]
     pairs = pairs.reshape(-1, 2)

@@ -420,6 +420,7 @@ class _Linker:
         self.owner = np.arange(n)                            # patch -> cluster id
         self._ctree: dict[int, tuple] = {}
         self._fuse_cache: dict[tuple, tuple[float, float]] = {}
+        self._rests_cache: dict[tuple, frozenset] = {}
         views = {}
         for pa in self.patches:
             v = getattr(pa, "view", None)
@@ -652,13 +653,19 @@ class _Linker:
         """The kinds of contact (``surface``, ``edge``) by which ``small`` rests on ``big``, when the
         floor alone does not hold it (else the empty set: two views of a bookshelf whose books rest
         on each other's boards do not rest on each other)."""
+        ck = (small.id, small.version, big.id, big.version)
+        hit = self._rests_cache.get(ck)
+        if hit is not None:                 # the fusion loop asks again for every pair after each merge
+            return set(hit)
         bigm = set(big.members)
         kinds = {self.contacts[p][q][3] for p in small.members for q in self.contacts[p] if q in bigm}
-        if not kinds:
-            return kinds
-        pts, _ = self._support(small.members, {small.id}, small.floor_hull, small.n_floor, small.wall_hull,
-                               stable=set())
-        return set() if self._stable(small.com, pts, small.footprint)[0] else kinds
+        if kinds:
+            pts, _ = self._support(small.members, {small.id}, small.floor_hull, small.n_floor, small.wall_hull,
+                                   stable=set())
+            if self._stable(small.com, pts, small.footprint)[0]:
+                kinds = set()
+        self._rests_cache[ck] = frozenset(kinds)
+        return kinds
 
     def _fuse_stats(self, S: _Cluster, L: _Cluster, touching: bool) -> tuple[float, float, float]:
         """(near, footprint, cover) of the smaller S against L (module docstring), cached; near and
