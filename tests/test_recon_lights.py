@@ -74,16 +74,21 @@ def test_tiny_room_one_light(tiny, tmp_path):
     assert out.stat().st_size > 10_000 and out.read_bytes()[:4] == b"\x89PNG"
 
 
-def _paint_wall_patch(scan, T, x_wall, y_range, z_range, value):
-    """A copy of the scan with a bright patch painted where its camera sees the wall x = x_wall."""
+def _panorama_rays(scan, T):
+    """(panorama dict copy, its linear image copy, every pixel's ray direction in the room frame,
+    the camera centre in the room frame) of a scan posed by ``T``."""
     pano = dict(scan.panorama)
     lin = pano["linear"].copy()
     h = lin.shape[0]
     theta, phi = equirect_directions(2 * h, h)
     th, ph = np.meshgrid(theta, phi)
     d = np.stack([np.cos(ph) * np.cos(th), np.cos(ph) * np.sin(th), np.sin(ph)], axis=-1).reshape(-1, 3)
-    d_room = d @ T[:3, :3].T
-    s = apply_transform(T, pano["centre"].reshape(1, 3))[0]
+    return pano, lin, d @ T[:3, :3].T, apply_transform(T, pano["centre"].reshape(1, 3))[0]
+
+
+def _paint_wall_patch(scan, T, x_wall, y_range, z_range, value):
+    """A copy of the scan with a bright patch painted where its camera sees the wall x = x_wall."""
+    pano, lin, d_room, s = _panorama_rays(scan, T)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (x_wall - s[0]) / d_room[:, 0]
     hit = s + t[:, None] * d_room
@@ -126,14 +131,7 @@ def test_bright_wall_patch_rejected_by_laser(tiny):
 def _paint_ceiling_disc(scan, T, centre, radius, z, factor):
     """A copy of the scan whose panorama has a disc on the ceiling plane ``factor`` times the ceiling's
     median brightness there (not saturated: a sunlit or pale patch, not a lamp)."""
-    pano = dict(scan.panorama)
-    lin = pano["linear"].copy()
-    h = lin.shape[0]
-    theta, phi = equirect_directions(2 * h, h)
-    th, ph = np.meshgrid(theta, phi)
-    d = np.stack([np.cos(ph) * np.cos(th), np.cos(ph) * np.sin(th), np.sin(ph)], axis=-1).reshape(-1, 3)
-    d_room = d @ T[:3, :3].T
-    s = apply_transform(T, pano["centre"].reshape(1, 3))[0]
+    pano, lin, d_room, s = _panorama_rays(scan, T)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (z - s[2]) / d_room[:, 2]
     hit = s + t[:, None] * d_room
