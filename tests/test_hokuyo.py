@@ -6,6 +6,7 @@ not merely consistent with each other.
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import numpy as np
@@ -89,22 +90,29 @@ def test_split_payload_64_char_lines():
 # --------------------------------------------------------------------------- hand-written bytes
 
 class CannedDevice(PtyDevice):
-    """A pty that answers given request lines with literal bytes."""
+    """A pty that answers given request lines (without their ';' string tag) with literal bytes,
+    echoing the request's tag as the sensor does."""
 
     def __init__(self, replies: dict[bytes, bytes]):
         super().__init__("canned")
         self.replies = replies
         self.buf = bytearray()
         self.seen: list[bytes] = []
+        self.tags: list[bytes] = []
 
     def on_data(self, data):
         self.buf += data
         while b"\n" in self.buf:
             line, _, rest = bytes(self.buf).partition(b"\n")
             self.buf = bytearray(rest)
-            self.seen.append(line)
-            if line in self.replies:
-                self.send(self.replies[line])
+            cmd, sep, tag = line.partition(b";")
+            self.seen.append(cmd)
+            self.tags.append(tag)
+            if cmd in self.replies:
+                reply = self.replies[cmd]
+                if sep and reply.startswith(cmd + b"\n"):
+                    reply = line + reply[len(cmd):]
+                self.send(reply)
 
 
 def test_driver_decodes_hand_written_gd_reply():
@@ -154,6 +162,73 @@ def test_driver_joins_steps_straddling_lines():
     assert scan.ranges_mm.tolist() == values
 
 
+def _gd_reply(line: bytes, values, timestamp_ms: int) -> bytes:
+    """A GD reply to the request ``line`` (its tag echoed) with the given distances."""
+    ts = encode_chars(timestamp_ms, 4)
+    return line + b"\n00P\n" + ts + scip_sum(ts) + b"\n" + split_payload(encode_array(np.asarray(values), 3)) + b"\n"
+
+
+class LateDevice(PtyDevice):
+    """Answers GD requests with the distances [n, n + 1, n + 2] for the n-th request: the first
+    reply ``late_s`` late (after the driver gave up on it), every reply sent ``copies`` times."""
+
+    def __init__(self, late_s: float = 0.0, copies: int = 1):
+        super().__init__("late")
+        self.late_s, self.copies = late_s, copies
+        self.buf = bytearray()
+        self.n = 0
+        self.timers = []
+
+    def on_data(self, data):
+        import threading
+        self.buf += data
+        while b"\n" in self.buf:
+            line, _, rest = bytes(self.buf).partition(b"\n")
+            self.buf = bytearray(rest)
+            if not line.startswith(b"GD"):
+                continue
+            self.n += 1
+            reply = _gd_reply(line, [100 * self.n, 100 * self.n + 1, 100 * self.n + 2], 1000 * self.n) * self.copies
+            if self.n == 1 and self.late_s > 0:
+                t = threading.Timer(self.late_s, self.send, (reply,))
+                self.timers.append(t)
+                t.start()
+            else:
+                self.send(reply)
+
+
+def test_a_late_reply_is_not_taken_for_the_next_request():
+    """Issue 11: a GE reply that arrives after its request timed out answered the next request, and
+    the capture stored it under the next head position.  Each request now carries its own tag."""
+    with LateDevice(late_s=0.45) as dev:
+        lrf = HokuyoLRF(dev.port, timeout_s=0.3, retries=2)
+        lrf.open()
+        try:
+            scan = lrf.get_scan(0, 2, intensity=False)        # 1st try times out, the 2nd is answered
+            time.sleep(0.3)
+            after = lrf.get_scan(0, 2, intensity=False)
+        finally:
+            lrf.close()
+            for t in dev.timers:
+                t.cancel()
+    assert scan.ranges_mm.tolist() == [200, 201, 202] and scan.timestamp_ms == 2000
+    assert after.ranges_mm.tolist() == [300, 301, 302] and after.timestamp_ms == 3000
+    assert lrf.stale_replies == 1
+
+
+def test_a_duplicated_reply_is_skipped():
+    with LateDevice(copies=2) as dev:
+        lrf = HokuyoLRF(dev.port, timeout_s=0.5)
+        lrf.open()
+        try:
+            scans = [lrf.get_scan(0, 2, intensity=False) for _ in range(3)]
+        finally:
+            lrf.close()
+    assert [s.ranges_mm.tolist()[0] for s in scans] == [100, 200, 300]
+    assert [s.timestamp_ms for s in scans] == [1000, 2000, 3000]
+    assert lrf.stale_replies == 2
+
+
 def test_hand_written_bad_sum_is_a_checksum_error():
     reply = b"GD0000000201\n00P\n0HJPB\n0CB1Dh00Gj\n\n"        # 'j' instead of 'i'
     with CannedDevice({b"GD0000000201": reply}) as dev:
@@ -175,7 +250,7 @@ def test_emulator_wire_bytes_follow_the_rules(emu, lrf):
     scan = lrf.get_scan()
     time.sleep(0.05)
     raw = bytes(emu.wire_out)
-    assert raw.startswith(b"GE0000108001\n00P\n") and raw.endswith(b"\n\n")
+    assert re.match(rb"GE0000108001;q\d{6}\n00P\n", raw) and raw.endswith(b"\n\n")   # the tag echoed
     lines = raw.split(b"\n")[:-2]
     ts_line, data = lines[2], lines[3:]
     assert decode_chars(ts_line[:4]) == scan.timestamp_ms
@@ -260,7 +335,7 @@ def test_gd_and_gs(emu, lrf):
     with HokuyoEmulator(scan_source=lambda ts: (np.arange(STEPS) * 3 + 23, np.zeros(STEPS))) as e2:
         with HokuyoLRF(e2.port) as d2:
             s2 = d2.get_scan(intensity=False, encoding=2)       # GS: 2 characters, 12 bits
-            assert e2.commands[-1] == b"GS0000108001"
+            assert e2.commands[-1].partition(b";")[0] == b"GS0000108001"
             assert np.array_equal(s2.ranges_mm, np.arange(STEPS) * 3 + 23)
 
 
@@ -284,7 +359,7 @@ def test_partial_ranges_and_clusters(emu, lrf, start, end, cluster):
     rr, ii = _reference_cluster(r, i, start, end, cluster)
     assert scan.ranges_mm.tolist() == rr and scan.intensity.tolist() == ii
     assert scan.start_step == start and scan.cluster == cluster
-    assert emu.commands[-1] == f"GE{start:04d}{end:04d}{cluster:02d}".encode()
+    assert emu.commands[-1].partition(b";")[0] == f"GE{start:04d}{end:04d}{cluster:02d}".encode()
 
 
 def test_bad_range_is_a_protocol_error(lrf):
@@ -331,7 +406,7 @@ def test_endless_stream_stops_with_qt(emu, lrf):
 def test_laser_off_status_10_turns_laser_on(emu, lrf):
     assert not emu.laser_on
     scan = lrf.get_scan()
-    assert emu.commands[-3:] == [b"GE0000108001", b"BM", b"GE0000108001"]
+    assert [c.partition(b";")[0] for c in emu.commands[-3:]] == [b"GE0000108001", b"BM", b"GE0000108001"]
     assert emu.laser_on and len(scan.ranges_mm) == STEPS
 
 

@@ -229,6 +229,8 @@ class HokuyoLRF:
         self.status: dict = {}
         self.clock_offset_s: float | None = None   # host monotonic = sensor ms / 1000 + offset
         self.retry_count = 0          # requests retried (for diagnostics)
+        self.stale_replies = 0        # late replies to earlier G* requests, skipped (diagnostics)
+        self._request_no = 0          # numbers the G* requests' string tags
         self.stream_errors = 0        # damaged scans skipped while streaming
         self._ser: serial.Serial | None = None
         self._buf = bytearray()
@@ -380,6 +382,19 @@ class HokuyoLRF:
         if not _sum_ok(status_line):
             raise ChecksumError(self.port, f"{what}: status line {status_line!r} fails its sum")
         return _Reply(echo, status_line[:2].decode("latin-1"), lines, t_first)
+
+    def _read_tagged(self, raw: bytes, deadline: float) -> _Reply:
+        """The reply to the tagged request ``raw``, skipping whole replies to earlier requests
+        of this driver (same command, another tag: they came late)."""
+        base = raw.partition(b";")[0] + b";q"
+        while True:
+            try:
+                return self._read_reply(raw, deadline)
+            except _Retryable as exc:
+                echo = getattr(exc, "echo", None)
+                if echo is None or not echo.startswith(base) or echo == raw:
+                    raise
+                self.stale_replies += 1
 
     def _recover(self) -> None:
         """Flush before a retry; stop a stream that might be running (QT) first."""
@@ -641,7 +656,6 @@ class HokuyoLRF:
         else:
             letter, chars = "D", 3
         cmd = f"G{letter}{start:04d}{end:04d}{cluster:02d}"
-        raw = cmd.encode("ascii")
         attempts = self.retries + 1
         laser_retry = True
         attempt = 0
@@ -650,9 +664,15 @@ class HokuyoLRF:
             if attempt:
                 self._recover()
             attempt += 1
+            # Every request carries its own string tag (SCIP 2.0: up to 16 characters after ';',
+            # echoed back): every GE echo is otherwise identical, and a reply that arrives after
+            # its request timed out would be taken as the answer to the next one (and stored
+            # under the next head position).
+            self._request_no += 1
+            raw = f"{cmd};q{self._request_no:06d}".encode("ascii")
             self._write(raw + b"\n")
             try:
-                reply = self._read_reply(raw, time.monotonic() + self.timeout_s)
+                reply = self._read_tagged(raw, time.monotonic() + self.timeout_s)
                 if reply.status == "10" and laser_retry:
                     # Laser off (after power-up, QT or a finished M* stream): switch it on
                     # and try once more without spending a retry.
