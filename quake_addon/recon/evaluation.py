@@ -94,6 +94,19 @@ class TrueLight(tuple):
         return self
 
 
+def _one_to_one(pairs) -> list[tuple]:
+    """Greedy one-to-one matching: ``pairs`` (score, i, j) best first; each i and each j used once."""
+    used_a, used_b, out = set(), set(), []
+    for pair in pairs:
+        _, i, j = pair
+        if i in used_a or j in used_b:
+            continue
+        used_a.add(i)
+        used_b.add(j)
+        out.append(pair)
+    return out
+
+
 def true_lights(room_json_path) -> list:
     """The room spec's ceiling lights in the world frame, as :class:`TrueLight` ``(x, y, z, radius)``."""
     from ..scanner.world import build_room, load_room_spec
@@ -141,14 +154,7 @@ def light_precision_recall(detected_xy, lights, tol_m: float | None = None) -> d
         ok = _light_slack(li, det, tol)
         dist = np.hypot(det[:, 0] - li[0], det[:, 1] - li[1])
         pairs.extend((float(dist[i]), i, j) for i in np.flatnonzero(ok))
-    pairs.sort()
-    used_d, used_t, matches = set(), set(), []
-    for dist, i, j in pairs:
-        if i in used_d or j in used_t:
-            continue
-        used_d.add(i)
-        used_t.add(j)
-        matches.append((int(i), int(j), dist))
+    matches = [(int(i), int(j), dist) for dist, i, j in _one_to_one(sorted(pairs))]
     tp = len(matches)
     fp = len(det) - tp
     fn = len(lights) - tp
@@ -241,13 +247,9 @@ def object_errors(model, X: np.ndarray, room_json, scene_dir=None, thresholds=(0
     for th in thresholds:
         pairs = sorted(((iou[i, j], i, j) for i in range(len(rec)) for j in range(len(true)) if iou[i, j] >= th),
                        reverse=True)
-        used_r, used_t, matches = set(), set(), []
-        for v, i, j in pairs:
-            if i in used_r or j in used_t:
-                continue
-            used_r.add(i)
-            used_t.add(j)
-            matches.append((rec[i][0], true[j][0], round(float(v), 3)))
+        chosen = _one_to_one(pairs)
+        used_r, used_t = {i for _, i, _ in chosen}, {j for _, _, j in chosen}
+        matches = [(rec[i][0], true[j][0], round(float(v), 3)) for v, i, j in chosen]
         out[f"iou{th:g}"] = {"precision": len(matches) / len(rec) if rec else 1.0,
                              "recall": len(matches) / len(true) if true else 1.0, "matches": matches,
                              "missed": [true[j][0] for j in range(len(true)) if j not in used_t],
