@@ -152,6 +152,36 @@ def test_euclidean_clusters_is_pcls_definition_with_deterministic_labels():
     assert np.all(euclidean_clusters(pts, 0.0202, 100)[350:470] == 3)   # joined at a larger tolerance
 
 
+def test_touching_pieces_are_cut_at_a_gap_in_plan():
+    """Two desk tops side by side whose 2 cm gap holds a few stray points (mixed pixels) make one
+    Euclidean cluster; in plan the gap is a narrow window with few points between dense flanks:
+    the cluster is cut there, and a single top (no gap) is not cut."""
+    from quake_addon.recon.patch_extraction import _split_at_valleys
+    rng = np.random.default_rng(3)
+    a = np.column_stack([rng.uniform(0.0, 1.2, 6000), rng.uniform(0.00, 0.60, 6000), np.full(6000, 0.72)])
+    b = np.column_stack([rng.uniform(0.0, 1.2, 6000), rng.uniform(0.62, 1.22, 6000), np.full(6000, 0.72)])
+    bridge = np.column_stack([rng.uniform(0.0, 1.2, 20), rng.uniform(0.60, 0.62, 20), np.full(20, 0.72)])
+    pts = np.vstack([a, b, bridge])
+    params = PatchParams()
+    lab = euclidean_clusters(pts, 0.02, 100)
+    assert lab.max() == 0                                   # one cluster through the bridge
+
+    def recluster(sel, axis, at):
+        def keep(pr):
+            return (pts[sel[pr[:, 0]], axis] - at) * (pts[sel[pr[:, 1]], axis] - at) >= 0
+        return euclidean_clusters(pts[sel], 0.02, 1, keep_pairs=keep)
+
+    cut = _split_at_valleys(pts, lab, params, recluster)
+    assert cut.max() == 1
+    ya, yb = pts[cut == 0, 1], pts[cut == 1, 1]
+    assert (ya.max() <= 0.62 and yb.min() >= 0.60) or (yb.max() <= 0.62 and ya.min() >= 0.60)
+    assert min(len(ya), len(yb)) >= 6000
+    one = euclidean_clusters(a, 0.02, 100)
+    assert _split_at_valleys(a, one, params, lambda sel, axis, at: euclidean_clusters(
+        a[sel], 0.02, 1, keep_pairs=lambda pr: (a[sel[pr[:, 0]], axis] - at) * (a[sel[pr[:, 1]], axis] - at) >= 0)
+    ).max() == 0
+
+
 def test_table_scene_gives_pcls_five_clusters():
     cloud = read_point_cloud(SCANS / "table_scene_lms400_downsampled.pcd")
     pts = cloud.points.astype(np.float64)

@@ -234,7 +234,6 @@ class Patch:
     origin: np.ndarray | None = None   # the scanner (sensor origin) in the room frame
     blind: np.ndarray | None = None    # (n,) bool: at the lower edge of the scanner's field of view
     view: ScanView | None = None       # what the scan saw (shared by the scan's patches)
-    apart: list[int] = dataclasses.field(default_factory=list)   # indices of this scan's patches cut from it at a gap
 
     @property
     def key(self) -> tuple[str, int]:
@@ -657,12 +656,12 @@ def _split_at_valleys(points: np.ndarray, lab: np.ndarray, params: PatchParams, 
     never hollow across its whole height and depth).  Each cluster is cut at its best gap that
     separates it (the edges crossing the plane dropped, ``recluster(indices, axis, position)``),
     and its parts again, until none separates at a gap whose density is at most ``valley_ratio`` of
-    its flanks'.  Returns the labels (by size) and, per label, the labels of the parts it was cut
-    from (the same cluster before cutting): pieces this scan saw apart."""
-    groups = [(np.flatnonzero(lab == k), k) for k in range(int(lab.max()) + 1)]
+    its flanks'.  Returns the new labels (0 the largest, ties by the smallest point index; -1
+    kept)."""
+    groups = [np.flatnonzero(lab == k) for k in range(int(lab.max()) + 1)]
     out = []
     while groups:
-        sel, origin = groups.pop()
+        sel = groups.pop()
         parts = None
         if len(sel) >= 2 * params.valley_min_points:
             cands = sorted((r, axis, x) for axis in (0, 1) for r, x in _valleys(points[sel, axis], params))
@@ -674,16 +673,14 @@ def _split_at_valleys(points: np.ndarray, lab: np.ndarray, params: PatchParams, 
                     parts = found
                     break
         if parts is None:
-            out.append((sel, origin))
+            out.append(sel)
         else:
-            groups.extend((q, origin) for q in parts)
-    n = len(points)
-    res = np.full(n, -1, dtype=np.int64)
-    out.sort(key=lambda g: (-len(g[0]), int(g[0].min())))
-    for k, (q, _) in enumerate(out):
+            groups.extend(parts)
+    res = np.full(len(points), -1, dtype=np.int64)
+    out.sort(key=lambda q: (-len(q), int(q.min())))
+    for k, q in enumerate(out):
         res[q] = k
-    apart = [[j for j, (_, o) in enumerate(out) if o == origin and j != k] for k, (_, origin) in enumerate(out)]
-    return res, apart
+    return res
 
 
 # ------------------------------------------------------------------------------------- patches
@@ -738,9 +735,7 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
             return euclidean_clusters(ip[sel], params.tolerance_m, 1, keep_pairs=keep,
                                       radii=None if radii is None else radii[sel], normals=inrm[sel],
                                       normal_cos=params.range_normal_cos, coplanar=params.range_coplanar)
-        lab, apart = _split_at_valleys(ip, lab, params, recluster)
-    else:
-        apart = [[] for _ in range(int(lab.max()) + 1 if len(lab) else 0)]
+        lab = _split_at_valleys(ip, lab, params, recluster)
     patches = []
     for k in range(int(lab.max()) + 1 if len(lab) else 0):
         sel = np.flatnonzero(lab == k)
@@ -748,8 +743,7 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
         patches.append(Patch(scan=scan, index=k, points=pts[g], normals=nrm[g],
                              colours=None if colours is None else np.asarray(colours)[g],
                              origin=None if origin is None else np.asarray(origin, dtype=np.float64).reshape(3),
-                             blind=None if blind is None else np.asarray(blind, dtype=bool)[g],
-                             apart=list(apart[k])))
+                             blind=None if blind is None else np.asarray(blind, dtype=bool)[g]))
     for s, m in zip(surfaces, members):                 # each surface to the patch holding most of it
         lm = lab[m]
         lm = lm[lm >= 0]
