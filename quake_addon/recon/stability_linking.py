@@ -419,6 +419,7 @@ class _Linker:
         self.clusters: dict[int, _Cluster] = {}
         self.owner = np.arange(n)                            # patch -> cluster id
         self._ctree: dict[int, tuple] = {}
+        self._extent: dict[int, tuple] = {}
         self._fuse_cache: dict[tuple, tuple[float, float]] = {}
         self._rests_cache: dict[tuple, frozenset] = {}
         views = {}
@@ -649,6 +650,16 @@ class _Linker:
             self._ctree[cid] = hit
         return hit[1:]
 
+    def _plan_extent(self, cid: int) -> np.ndarray:
+        """The rectangle around a cluster's plan footprint (:func:`_min_area_rectangle`), cached
+        per version like :meth:`_tree` (fusion asks for it once per pair and round)."""
+        c = self.clusters[cid]
+        hit = self._extent.get(cid)
+        if hit is None or hit[0] != c.version:
+            hit = (c.version, _min_area_rectangle(self._tree(cid)[2]))
+            self._extent[cid] = hit
+        return hit[1]
+
     def _rests_on(self, small: _Cluster, big: _Cluster) -> set[str]:
         """The kinds of contact (``surface``, ``edge``) by which ``small`` rests on ``big``, when the
         floor alone does not hold it (else the empty set: two views of a bookshelf whose books rest
@@ -717,7 +728,7 @@ class _Linker:
         _, lpts, lfoot, (lkeys, ltop) = self._tree(L.id)
         out = 0.0
         if len(lfoot) >= 3 and float(stop.max()) < float(np.percentile(ltop, 90)) and \
-                float(np.mean(points_in_polygon(spts[:, :2], _min_area_rectangle(lfoot)))) >= p.fuse_footprint:
+                float(np.mean(points_in_polygon(spts[:, :2], self._plan_extent(L.id)))) >= p.fuse_footprint:
             typical = float(np.percentile(ltop, 90))
             best = np.full(len(skeys), -np.inf)
             for dx in (-1, 0, 1):
