@@ -229,6 +229,97 @@ def test_a_duplicated_reply_is_skipped():
     assert lrf.stale_replies == 2
 
 
+class RepeatingDevice(PtyDevice):
+    """Answers the n-th GD request (its tag echoed) with [100 n, ...] at 1000 n ms, except the
+    requests in ``repeat``, answered with the previous measurement again (same data, same
+    timestamp): a sensor or USB bridge resending its last scan."""
+
+    def __init__(self, repeat=(2,)):
+        super().__init__("repeating")
+        self.repeat = set(repeat)
+        self.buf = bytearray()
+        self.n = 0
+        self.measured = 0
+
+    def on_data(self, data):
+        self.buf += data
+        while b"\n" in self.buf:
+            line, _, rest = bytes(self.buf).partition(b"\n")
+            self.buf = bytearray(rest)
+            if not line.startswith(b"GD"):
+                continue
+            self.n += 1
+            if self.n not in self.repeat:
+                self.measured += 1
+            m = self.measured
+            self.send(_gd_reply(line, [100 * m, 100 * m + 1, 100 * m + 2], 1000 * m))
+
+
+def test_a_scan_whose_timestamp_does_not_advance_is_not_taken():
+    """Issue 11: a repeated measurement (same timestamp) was stored under the next head position."""
+    with RepeatingDevice(repeat=(2,)) as dev:
+        lrf = HokuyoLRF(dev.port, timeout_s=0.5)
+        lrf.open()
+        try:
+            scans = [lrf.get_scan(0, 2, intensity=False) for _ in range(2)]
+        finally:
+            lrf.close()
+    assert [s.timestamp_ms for s in scans] == [1000, 2000]
+    assert scans[1].ranges_mm.tolist() == [200, 201, 202]
+    assert lrf.stale_replies == 1 and dev.n == 3
+
+
+def test_new_status_meanings():
+    """0B/0D/0G/0H/0I have their spec meanings; 0E is "undefined command 2"."""
+    replies = {}
+    for code in ("0B", "0D", "0G", "0H", "0I"):
+        st = code.encode()
+        replies[b"X" + st] = b"X" + st + b"\n" + st + scip_sum(st) + b"\n\n"
+    with CannedDevice(replies) as dev:
+        lrf = HokuyoLRF(dev.port, timeout_s=0.5)
+        lrf.open()
+        try:
+            messages = {}
+            for code in ("0B", "0D", "0G", "0H", "0I"):
+                with pytest.raises(ProtocolError) as info:
+                    lrf.command("X" + code)
+                assert info.value.status == code
+                messages[code] = str(info.value)
+        finally:
+            lrf.close()
+    assert "buffer shortage" in messages["0B"] and "undefined command 1" in messages["0D"]
+    assert "16 characters" in messages["0G"] and "invalid characters" in messages["0H"]
+    assert "firmware update" in messages["0I"]
+
+
+def _md_reply(echo: bytes, status: bytes, values=None, timestamp_ms: int = 0) -> bytes:
+    out = echo + b"\n" + status + scip_sum(status) + b"\n"
+    if values is not None:
+        ts = encode_chars(timestamp_ms, 4)
+        out += ts + scip_sum(ts) + b"\n" + split_payload(encode_array(np.asarray(values), 3))
+    return out + b"\n"
+
+
+def test_stream_pauses_and_resumption_are_not_failures():
+    """Issue 11: M* statuses 21..49 (paused to verify an error) and 98 (resumed after confirming
+    normal laser operation) ended the stream with an error; they are information."""
+    req = b"MD0000000201002"                  # steps 0..2, cluster 1, interval 0, 2 scans
+    reply = (_md_reply(req, b"00")
+             + _md_reply(b"MD0000000201001", b"99", [10, 11, 12], 25)
+             + _md_reply(b"MD0000000201001", b"21")
+             + _md_reply(b"MD0000000201001", b"98")
+             + _md_reply(b"MD0000000201000", b"99", [20, 21, 22], 50))
+    with CannedDevice({req: reply}) as dev:
+        lrf = HokuyoLRF(dev.port, timeout_s=0.5)
+        lrf.open()
+        try:
+            scans = list(lrf.stream(count=2, start=0, end=2, intensity=False))
+        finally:
+            lrf.close()
+    assert [s.ranges_mm.tolist() for s in scans] == [[10, 11, 12], [20, 21, 22]]
+    assert lrf.stream_pauses == 2
+
+
 def test_hand_written_bad_sum_is_a_checksum_error():
     reply = b"GD0000000201\n00P\n0HJPB\n0CB1Dh00Gj\n\n"        # 'j' instead of 'i'
     with CannedDevice({b"GD0000000201": reply}) as dev:
@@ -267,7 +358,7 @@ def test_connect_sequence_and_info(emu, lrf):
     assert lrf.version["PROT"] == "SCIP 2.0"
     assert lrf.version["VEND"].startswith("Hokuyo")
     assert set(lrf.version) == {"VEND", "PROD", "FIRM", "PROT", "SERI"}
-    assert lrf.parameters == {"MODL": "UTM-30LX", "DMIN": 23, "DMAX": 30000, "ARES": 1440,
+    assert lrf.parameters == {"MODL": "UTM-30LX", "DMIN": 23, "DMAX": 60000, "ARES": 1440,
                               "AMIN": 0, "AMAX": 1080, "AFRT": 540, "SCAN": 2400}
     assert lrf.status["LASR"] == "OFF"
     assert set(lrf.status) >= {"MODL", "LASR", "SCSP", "MESM", "SBPS", "TIME", "STAT"}
@@ -413,7 +504,7 @@ def test_laser_off_status_10_turns_laser_on(emu, lrf):
 def test_unknown_command_is_a_protocol_error(lrf):
     with pytest.raises(ProtocolError) as info:
         lrf.command("XX")
-    assert info.value.status == "0E" and "unknown command" in str(info.value)
+    assert info.value.status == "0E" and "undefined command 2" in str(info.value)
     assert isinstance(info.value, QuakeError)
     with pytest.raises(ProtocolError) as info:
         lrf.command("GD00")

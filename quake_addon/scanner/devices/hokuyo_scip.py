@@ -21,7 +21,12 @@ Fault behaviour and retry policy (see also ``docs/devices_protocols.md``):
   raises :class:`ChecksumError`, a bad echo or framing a :class:`ProtocolError`;
 * a request whose reply fails a check or times out is retried up to ``retries`` times after
   flushing the input (and sending ``QT`` first when a stream might still be running);
+* every G* request carries its own string tag (``;qNNNNNN``); a reply with another tag (late, or
+  a duplicate of an earlier reply) is skipped, and so is a scan whose timestamp does not advance
+  past the previous scan's (:attr:`stale_replies`): a scan is never taken for a later request;
 * status ``10`` (laser off) on a G* request: the driver sends ``BM`` and retries once;
+* statuses 21..49 (the sensor pauses to verify an error) are retried on G* and skipped in an M*
+  stream, as is ``98`` (resumed after confirming normal laser operation): information, not faults;
 * ``BM`` status ``01`` and any status 50..97 raise :class:`LaserFault` (``code`` = status);
   ``0E`` (unknown command), ``0C``/``0F`` (missing parameters) and other errors raise
   :class:`ProtocolError` with the status;
@@ -59,11 +64,18 @@ _MAX_REPLY_LINES = 4096
 # termios.error from tcflush on a hung-up tty, OSError from ioctl(TIOCINQ)).
 _LINK_ERRORS = (serial.SerialException, OSError, termios.error)
 
+#: Status meanings of the SCIP 2.0 specification (C-42-03320B, "Status" of each command) for the
+#: codes every command shares; "0E" is the spec's "undefined command 2".
 STATUS_MEANINGS = {
-    "0A": "command error 0A",
-    "0C": "missing or malformed parameters",
-    "0E": "unknown command",
-    "0F": "missing or malformed parameters",
+    "0A": "unable to create transmission data or reply command internally",
+    "0B": "buffer shortage, or a command repeated that is already being processed",
+    "0C": "missing or malformed parameters (insufficient parameters 1)",
+    "0D": "undefined command 1",
+    "0E": "undefined command 2 (unknown command)",
+    "0F": "missing or malformed parameters (insufficient parameters 2)",
+    "0G": "string tag longer than 16 characters",
+    "0H": "string tag with invalid characters",
+    "0I": "sensor is in firmware update mode",
     "01": "start step is not numeric",
     "02": "end step is not numeric",
     "03": "cluster count is not numeric",
@@ -73,6 +85,20 @@ STATUS_MEANINGS = {
     "07": "number of scans is not numeric",
     "10": "laser is off",
 }
+
+#: M* streams: statuses 21..49 mean the sensor paused its output to verify an error, 98 that it
+#: resumed after confirming normal laser operation; neither is a failure (SCIP 2.0 spec, MD/MS).
+STREAM_PAUSE = range(21, 50)
+STREAM_RESUMED = "98"
+
+
+def _paused(status: str) -> bool:
+    return status.isdigit() and int(status) in STREAM_PAUSE
+
+
+def _timestamp_advanced(now_ms: int, before_ms: int) -> bool:
+    """The 24-bit sensor timer moved forward (a wrap, every 4.66 h, counts as forward)."""
+    return 0 < (now_ms - before_ms) % (1 << 24) < (1 << 23)
 
 
 # --------------------------------------------------------------------------- encodings
@@ -232,6 +258,8 @@ class HokuyoLRF:
         self.stale_replies = 0        # late replies to earlier G* requests, skipped (diagnostics)
         self._request_no = 0          # numbers the G* requests' string tags
         self.stream_errors = 0        # damaged scans skipped while streaming
+        self.stream_pauses = 0        # M* statuses 21..49 / 98 seen (sensor paused / resumed)
+        self.last_timestamp_ms: int | None = None   # of the last G* scan taken; None after a timer reset
         self._ser: serial.Serial | None = None
         self._buf = bytearray()
         self._streaming = False
@@ -250,6 +278,7 @@ class HokuyoLRF:
         except (serial.SerialException, OSError, ValueError) as exc:
             raise DeviceDisconnected(self.port, f"cannot open serial port ({exc})") from None
         self._buf.clear()
+        self.last_timestamp_ms = None
 
     def close(self) -> None:
         """Stop a running stream (QT), then close the port. Never raises on a dead port."""
@@ -556,6 +585,7 @@ class HokuyoLRF:
             self._stop_stream()
         self._simple("RS")
         self._laser_on = False
+        self.last_timestamp_ms = None      # RS resets the sensor's timer
 
     def time_adjust(self, samples: int = 3) -> int:
         """TM0, ``samples`` x TM1 (4-char time), TM2; returns the sensor time in ms.
@@ -680,9 +710,21 @@ class HokuyoLRF:
                     attempt -= 1
                     self.laser_on()
                     continue
+                if _paused(reply.status):
+                    raise _Retryable(self.port, f"{cmd}: sensor paused to verify an error "
+                                                f"(status {reply.status})")
                 if reply.status != "00":
                     raise self._status_error(cmd, reply.status)
-                return self._decode_scan(reply, cmd, start, end, cluster, chars, intensity)
+                scan = self._decode_scan(reply, cmd, start, end, cluster, chars, intensity)
+                if self.last_timestamp_ms is not None and \
+                        not _timestamp_advanced(scan.timestamp_ms, self.last_timestamp_ms):
+                    # Every scan takes 25 ms of the sensor's timer: a reply whose timestamp did not
+                    # move is an old measurement (a repeated reply), never the one just asked for.
+                    self.stale_replies += 1
+                    raise _Retryable(self.port, f"{cmd}: timestamp {scan.timestamp_ms} ms did not "
+                                                f"advance past {self.last_timestamp_ms} ms")
+                self.last_timestamp_ms = scan.timestamp_ms
+                return scan
             except _Retryable as exc:
                 last = exc
             except (ChecksumError, DeviceTimeout) as exc:
@@ -746,6 +788,9 @@ class HokuyoLRF:
                     continue
                 remaining_txt = reply.echo[13:15]
                 remaining = int(remaining_txt) if remaining_txt.isdigit() else None
+                if _paused(reply.status) or reply.status == STREAM_RESUMED:
+                    self.stream_pauses += 1      # information: the stream goes on
+                    continue
                 if reply.status != "99":
                     if reply.status.isdigit() and 50 <= int(reply.status) <= 97:
                         finished = True          # the sensor stops streaming on a fault

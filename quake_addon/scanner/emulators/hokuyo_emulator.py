@@ -6,7 +6,7 @@ Commands (SCIP 2.0 specification C-42-03320B, ``shared/docs/devices.md``):
   laser on (``00``; ``02`` already on; ``01`` with ``LRFFaults.laser_fault``);
 * ``TM0``/``TM1``/``TM2`` time-adjust mode (``TM1`` -> 4-character ms time); while in the
   mode every other command answers ``0E`` (which is how urg_c recognises the mode);
-* ``VV``, ``PP``, ``II`` with UTM-30LX values (DMIN 23, DMAX 30000, ARES 1440, AMIN 0,
+* ``VV``, ``PP``, ``II`` with UTM-30LX values (DMIN 23, DMAX 60000, ARES 1440, AMIN 0,
   AMAX 1080, AFRT 540, SCAN 2400);
 * ``GD``/``GS``/``GE`` one scan, ``MD``/``MS``/``ME`` continuous scans (one every 25 ms times
   interval + 1, echo with the remaining count, status ``99``; the laser switches on by
@@ -53,11 +53,12 @@ UTM30LX_VERSION = {
     "SERI": "H0912345",
 }
 
-# DMAX: the UTM-30LX specification says 30 m; drivers saw 60000 reported by the -EW model.
+# DMAX: the UTM-30LX specification guarantees 30 m, but the sensor reports DMAX 60000 in PP (urg_c,
+# urg_node logs); ranges beyond 30 m are unreliable, not impossible.
 UTM30LX_PARAMETERS = {
     "MODL": "UTM-30LX",
     "DMIN": 23,
-    "DMAX": 30000,
+    "DMAX": 60000,
     "ARES": 1440,
     "AMIN": 0,
     "AMAX": 1080,
@@ -318,7 +319,9 @@ class HokuyoEmulator(PtyDevice):
         start, end, cluster = values
         spec = dict(letter=name[1:2], start=start, end=end, cluster=max(cluster, 1))
         if not self.realtime:
-            self._send_scan(line, b"00", spec, self.now_ms())
+            # at once, but like the sensor never two scans with one timestamp
+            last = self.last_scan[0] if self.last_scan is not None else -1
+            self._send_scan(line, b"00", spec, max(self.now_ms(), last + 1) & 0xFFFFFF)
             return
         k = self._next_tick(self.clock())
         self._schedule_tick(k, lambda kk: self._send_scan(
