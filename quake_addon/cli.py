@@ -157,21 +157,33 @@ def _parse_faults(items):
     from .scanner.emulators.dynamixel_emulator import ServoFaults
     from .scanner.emulators.hokuyo_emulator import LRFFaults
     lrf, servo = {}, {}
-    names = {"lrf-disconnect-after": (lrf, "disconnect_after_scans", int),
-             "lrf-corrupt-every": (lrf, "corrupt_reply_every", int),
-             "lrf-hardware-fault-after": (lrf, "hardware_fault_after_scans", int),
-             "laser-fault": (lrf, "laser_fault", bool),
-             "servo-stall-at": (servo, "stall_at_position", int),
-             "servo-overload": (servo, "overload_error", bool)}
+    # name: (target, field, None for a switch or the (lowest, highest) integer value, what N means)
+    names = {"lrf-disconnect-after": (lrf, "disconnect_after_scans", (0, None), "scans before the cable is cut"),
+             "lrf-corrupt-every": (lrf, "corrupt_reply_every", (1, None), "every N-th scan reply damaged"),
+             "lrf-hardware-fault-after": (lrf, "hardware_fault_after_scans", (0, None), "scans before the fault"),
+             "laser-fault": (lrf, "laser_fault", None, ""),
+             "servo-stall-at": (servo, "stall_at_position", (0, 4095), "servo position (0-4095)"),
+             "servo-overload": (servo, "overload_error", None, "")}
     for item in items or []:
-        key, _, value = item.partition("=")
+        key, eq, value = item.partition("=")
         if key not in names:
             raise UsageError(f"--fault {item!r}: unknown fault (known: {', '.join(names)})")
-        target, field, kind = names[key]
+        target, field, bounds, meaning = names[key]
+        if bounds is None:
+            if eq:
+                raise UsageError(f"--fault {item!r}: {key} is a switch and takes no value; leave the option "
+                                 "out to scan without it")
+            target[field] = True
+            continue
         try:
-            target[field] = True if kind is bool else kind(value)
+            number = int(value)
         except ValueError:
-            raise UsageError(f"--fault {item!r}: {key} needs an integer value") from None
+            raise UsageError(f"--fault {item!r}: {key} needs an integer value N ({meaning})") from None
+        low, high = bounds
+        if number < low or (high is not None and number > high):
+            span = f"{low}..{high}" if high is not None else f"{low} or more"
+            raise UsageError(f"--fault {item!r}: N must be {span} ({meaning})")
+        target[field] = number
     return (LRFFaults(**lrf) if lrf else None), (ServoFaults(**servo) if servo else None)
 
 
@@ -195,8 +207,11 @@ def cmd_scan(args) -> int:
     try:
         return _cmd_scan(args)
     except DeviceError as exc:
-        raise QuakeError(f"{exc}; every completed scanline is kept: fix the device and run the same "
-                         "command again to resume") from None
+        from .scanner.session import holds_captured_scanlines
+        if holds_captured_scanlines(Path(args.out)):
+            raise QuakeError(f"{exc}; every completed scanline is kept: fix the device and run the same "
+                             "command again to resume") from None
+        raise QuakeError(f"{exc}; nothing was captured: fix the device and run the command again") from None
 
 
 def _cmd_scan(args) -> int:
@@ -205,6 +220,8 @@ def _cmd_scan(args) -> int:
     if args.emulate:
         if args.lrf or args.servo or args.camera:
             raise UsageError("--emulate drives emulated devices; leave out --lrf/--servo/--camera")
+        if args.seed < 0:
+            raise UsageError(f"--seed must be 0 or more, got {args.seed}")
         lrf_faults, servo_faults = _parse_faults(args.fault)
         res = scan_jobs.run_emulated_scan(args.emulate, args.spots, out, seed=args.seed,
                                           servo_protocol=args.servo_protocol,
@@ -215,6 +232,11 @@ def _cmd_scan(args) -> int:
                              "or use --emulate PRESET|ROOMSPEC")
         if args.fault:
             raise UsageError("--fault works with --emulate only")
+        if not args.camera:
+            # every spot records a frame every 5 degrees (the panoramas of thesis 3.2.2): a spot
+            # without them could never be completed, so refuse before the head moves
+            raise UsageError("a device scan needs --camera DEV (a frame every 5 degrees makes the panorama); "
+                             "connect the camera and name it, e.g. --camera 0 or --camera /dev/video0")
         res = scan_jobs.run_device_scan(out, args.spot, args.lrf, args.servo, args.camera,
                                         servo_protocol=args.servo_protocol, servo_id=args.servo_id,
                                         servo_baud=args.servo_baud, plan=_plan(args))
@@ -222,6 +244,8 @@ def _cmd_scan(args) -> int:
         f"  {s['name']}: {s['status']}" + (f", {s['scanlines']} scanlines x {s['steps_per_scanline']} steps, "
                                           f"{s['camera_frames']} camera frames" if s["status"] == "complete" else "")
         for s in res["spots"]]
+    lines += [f"  {r['name']}: {r['recaptured']} scanline(s) captured again (their journal records were damaged)"
+              for r in res["this_run"] if r.get("recaptured")]
     _emit(args, res, "\n".join(lines))
     return 0
 

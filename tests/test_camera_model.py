@@ -498,6 +498,65 @@ def test_opencv_camera_retries_a_failed_grab(tmp_path):
     cam.close()
 
 
+class QueuedCamera:
+    """A stand-in for ``cv2.VideoCapture`` on a V4L2 camera: while the head turned it queued frames
+    (numbered 1..4, exposed in motion); a frame taken now is numbered 100 and up.  ``buffers``:
+    how many frames the driver keeps (``CAP_PROP_BUFFERSIZE``, settable when ``settable``)."""
+
+    def __init__(self, settable: bool):
+        import cv2
+        self.cv2, self.settable = cv2, settable
+        self.queue = [1, 2, 3, 4]
+        self.fresh = 100
+
+    def isOpened(self):
+        return True
+
+    def getBackendName(self):
+        return "V4L2"
+
+    def set(self, prop, value):
+        if prop == self.cv2.CAP_PROP_BUFFERSIZE and self.settable:
+            self.queue = self.queue[-int(value):]
+            return True
+        return False
+
+    def get(self, prop):
+        if prop == self.cv2.CAP_PROP_BUFFERSIZE:
+            return 1 if self.settable else 4
+        if prop == self.cv2.CAP_PROP_POS_MSEC:
+            return 12345.0
+        return -1.0
+
+    def _next(self):
+        if self.queue:
+            return self.queue.pop(0)
+        self.fresh += 1
+        return self.fresh
+
+    def grab(self):
+        self._next()
+        return True
+
+    def read(self):
+        return True, np.full((4, 6, 3), self._next(), np.uint8)
+
+    def release(self):
+        pass
+
+
+@pytest.mark.parametrize("settable", [True, False])
+def test_opencv_camera_does_not_return_a_frame_queued_while_the_head_moved(monkeypatch, settable):
+    """Issue 11: V4L2 queues frames, and one read returned a frame older than the head's stop."""
+    import cv2
+    monkeypatch.setattr(cv2, "VideoCapture", lambda dev: QueuedCamera(settable))
+    cam = OpenCVCamera(0, retry_delay_s=0.0)
+    with cam:
+        frame = cam.grab()
+    assert frame.image[0, 0, 0] >= 100                 # exposed after the grab was asked for
+    assert frame.info["device_time_ms"] == 12345.0
+
+
 def test_opencv_camera_errors(tmp_path):
     missing = tmp_path / "missing.avi"
     with pytest.raises(CameraError) as e:

@@ -83,8 +83,32 @@ def test_torn_tail_is_dropped_and_resumed(tmp_path):
     rec2 = ScanSession.open(s.path).add_spot("s01", SMALL)
     assert rec2.completed_scanlines() == set(range(6))
     assert rec2.missing_scanlines() == list(range(6, 20))
-    lines, good = read_journal(rec2.journal_path)
-    assert len(lines) == 6 and os.path.getsize(rec2.journal_path) == good
+    lines, good, damaged = read_journal(rec2.journal_path)
+    assert len(lines) == 6 and os.path.getsize(rec2.journal_path) == good and damaged == 0
+
+
+def test_one_damaged_record_does_not_discard_the_later_ones(tmp_path):
+    """Issue 11: a bad record in the middle of the journal dropped every valid record after it."""
+    s = ScanSession.create_or_open(tmp_path / "sess", source())
+    rec = s.add_spot("s01", SMALL)
+    for i in range(8):
+        rec.append_scanline(line(i))
+    rec.close()
+    raw = bytearray(rec.journal_path.read_bytes())
+    size = len(raw) // 8
+    raw[3 * size + 500] ^= 0xFF                   # scanline 3's record: a flipped byte
+    rec.journal_path.write_bytes(bytes(raw))
+    rec2 = ScanSession.open(s.path).add_spot("s01", SMALL)
+    assert rec2.completed_scanlines() == {0, 1, 2, 4, 5, 6, 7}
+    assert rec2.damaged_records == 1 and rec2.missing_scanlines()[0] == 3
+    for i in rec2.missing_scanlines():
+        rec2.append_scanline(line(i))                 # captured again: scanline 3 and 8..19
+    img = np.zeros((8, 10, 3), np.uint8)
+    for f in range(2):
+        rec2.write_frame(f, img, {})
+    rec2.finish()
+    spot = load_spot(s.path, "s01")
+    assert all(np.array_equal(spot.ranges_mm[i], line(i).ranges_mm) for i in range(20))
 
 
 def test_killed_process_loses_no_completed_scanline(tmp_path):

@@ -39,6 +39,7 @@ class CaptureResult:
     resumed_from: int          # scanlines already on disk when this run started
     seconds: float
     max_angle_error_deg: float  # |present - target| worst case (servo quantisation + tolerance)
+    recaptured: int = 0         # scanlines captured again because their journal record was damaged
 
 
 def capture_spot(recorder: SpotRecorder, lrf, servo, camera, *, zero_position: int = 0,
@@ -65,6 +66,7 @@ def capture_spot(recorder: SpotRecorder, lrf, servo, camera, *, zero_position: i
         target = i * plan.scanline_step_deg
         goal = angle_to_position(target, zero_position)
         present = servo.move_to(goal, timeout_s=move_timeout_s)
+        stopped = time.monotonic()       # the frame must be exposed after this (camera clocks are monotonic)
         head = position_to_angle(present, zero_position)
         err = abs((head - target + 180.0) % 360.0 - 180.0)
         worst = max(worst, err)
@@ -73,7 +75,8 @@ def capture_spot(recorder: SpotRecorder, lrf, servo, camera, *, zero_position: i
             recorder.write_frame(i // per_frame, frame.image, {
                 "target_angle_deg": target, "servo_position": int(present), "head_angle_deg": head,
                 "exposure": frame.exposure, "wb_gains": list(frame.wb_gains) if frame.wb_gains is not None else None,
-                "timestamp_s": frame.timestamp_s})
+                "timestamp_s": frame.timestamp_s, "head_stopped_s": stopped,
+                **({"device_time_ms": frame.info["device_time_ms"]} if "device_time_ms" in frame.info else {})})
         if i in missing_lines:
             scan = lrf.get_scan(intensity=True)
             after = servo.present_position()
@@ -91,7 +94,8 @@ def capture_spot(recorder: SpotRecorder, lrf, servo, camera, *, zero_position: i
         devices[name] = ident() if callable(ident) else (dict(getattr(dev, "version", {}) or {}) or type(dev).__name__)
     recorder.finish(devices)
     return CaptureResult(spot=recorder.name, scanlines=total, frames=plan.n_frames, resumed_from=already,
-                         seconds=time.perf_counter() - t0, max_angle_error_deg=worst)
+                         seconds=time.perf_counter() - t0, max_angle_error_deg=worst,
+                         recaptured=recorder.damaged_records)
 
 
 class ProgressBar:

@@ -66,7 +66,33 @@ def parse_spots(arg: str | None, room):
                               tilt_pitch=template.tilt_pitch if template else 0.0))
     if not spots:
         raise UsageError("--spots: no spot given")
+    for spot in spots:
+        _check_spot_in_room(spot, room)
     return spots
+
+
+SPOT_WALL_CLEARANCE_M = 0.05    # the tripod's half width: a head closer than this stands in the wall
+
+
+def _check_spot_in_room(spot, room) -> None:
+    """A spot given by hand must stand on the room's floor, off the walls and out of the furniture."""
+    import numpy as np
+    from ..geometry import distance_to_edges, points_in_polygon
+    from .world.generator import _xy_hull
+    xy = np.array([spot.location[:2]], dtype=float)
+    where = f"--spots: {spot.location[0]:g},{spot.location[1]:g}"
+    poly = room.spec.polygon
+    if not points_in_polygon(xy, poly)[0]:
+        lo, hi = poly.min(axis=0), poly.max(axis=0)
+        raise UsageError(f"{where} is outside the room's floor plan (x {lo[0]:g}..{hi[0]:g}, "
+                         f"y {lo[1]:g}..{hi[1]:g} m)")
+    if distance_to_edges(xy, poly)[0] < SPOT_WALL_CLEARANCE_M:
+        raise UsageError(f"{where} is closer than {SPOT_WALL_CLEARANCE_M * 100:g} cm to a wall")
+    z = float(spot.location[2])
+    for obj in room.objects:
+        pts = np.vstack(obj.world_collider_points())
+        if pts[:, 2].min() <= z <= pts[:, 2].max() and points_in_polygon(xy, _xy_hull(pts))[0]:
+            raise UsageError(f"{where} puts the scanner head inside {obj.name} at {z:g} m height")
 
 
 def _fingerprint(obj) -> str:
@@ -111,7 +137,8 @@ def run_emulated_scan(spec_arg: str, spots_arg: str | None, out: Path, *, seed: 
                 finally:
                     rec.close()
         results.append({"name": spot.name, "status": "complete", "skipped": False, "seconds": res.seconds,
-                        "resumed_from": res.resumed_from, "max_angle_error_deg": res.max_angle_error_deg})
+                        "resumed_from": res.resumed_from, "max_angle_error_deg": res.max_angle_error_deg,
+                        "recaptured": res.recaptured})
     return summarise_session(out, results)
 
 
@@ -135,15 +162,18 @@ def run_device_scan(out: Path, spot_name: str, lrf_port: str, servo_port: str, c
         if camera_dev is not None:
             camera = OpenCVCamera(int(camera_dev) if camera_dev.isdigit() else camera_dev)
             camera.open()
+        result = {"name": spot_name, "status": "complete", "skipped": rec.complete}
         try:
             if not rec.complete:
-                capture_spot(rec, lrf, servo, camera, zero_position=calibration.servo.zero_position,
-                             progress=ProgressBar(f"spot {spot_name}"))
+                res = capture_spot(rec, lrf, servo, camera, zero_position=calibration.servo.zero_position,
+                                   progress=ProgressBar(f"spot {spot_name}"))
+                result.update(seconds=res.seconds, resumed_from=res.resumed_from,
+                              max_angle_error_deg=res.max_angle_error_deg, recaptured=res.recaptured)
         finally:
             rec.close()
             if camera is not None:
                 camera.close()
-    return summarise_session(out, [{"name": spot_name, "status": "complete"}])
+    return summarise_session(out, [result])
 
 
 def summarise_session(out: Path, results: list[dict]) -> dict:

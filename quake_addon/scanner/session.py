@@ -14,10 +14,12 @@ Layout (documented for users in ``docs/scan_session.md``)::
 Nothing a user captured is lost or mistaken for complete:
 
 - Each scanline is appended to ``scanlines.journal`` as one self-checking record
-  (magic, length, CRC-32) and flushed to the OS at once, fsynced every
+  (magic, length, CRC-32) of fixed size, flushed to the OS at once, fsynced every
   ``FSYNC_EVERY`` records.  A process killed half-way leaves at most one torn
-  record at the end; :meth:`SpotRecorder.open` detects it by its length or CRC,
-  truncates it, and capture resumes at the first missing scanline.
+  record at the end; :meth:`SpotRecorder.open` detects it by its length,
+  truncates it, and capture resumes at the first missing scanline.  A whole record
+  that fails its check (a bad sector, a stray write) is skipped and every record
+  after it kept; its scanline is captured again (``damaged_records`` says how many).
 - A frame's PNG is written to a temporary name and renamed; its JSON sidecar is
   written last the same way, so a frame counts only once both exist.
 - ``scanlines.npz`` and ``spot.json`` with status "complete" are written
@@ -101,21 +103,27 @@ class Scanline:
         return cls(idx, target, pos, head, head_after, lrf_ms, host_s, ranges, inten)
 
 
-def read_journal(path: Path) -> tuple[list[Scanline], int]:
-    """Valid records of a journal and the byte length they occupy (a torn tail is ignored)."""
+def read_journal(path: Path) -> tuple[list[Scanline], int, int]:
+    """Valid records of a journal, the byte length of its whole records, and how many whole
+    records are damaged (bad magic, length or CRC).
+
+    Records have a fixed size, so a damaged record is skipped and the ones after it are still
+    read; only a torn tail (a record cut short by a killed process) ends the journal.
+    """
     out: list[Scanline] = []
-    good = 0
+    whole = damaged = 0
     with open(path, "rb") as fh:
         while True:
             rec = fh.read(_RECORD)
             if len(rec) < _RECORD:
                 break
+            whole += _RECORD
             line = Scanline.unpack(rec)
             if line is None:
-                break
+                damaged += 1
+                continue
             out.append(line)
-            good += _RECORD
-    return out, good
+    return out, whole, damaged
 
 
 @dataclass
@@ -161,6 +169,7 @@ class SpotRecorder:
         self._journal = None
         self._since_sync = 0
         self._done: set[int] = set()
+        self.damaged_records = 0       # whole journal records that failed their check on opening
 
     # -- opening / resuming ---------------------------------------------------
     @classmethod
@@ -190,12 +199,14 @@ class SpotRecorder:
 
     def _recover(self) -> None:
         if self.journal_path.exists():
-            lines, good = read_journal(self.journal_path)
+            lines, whole, self.damaged_records = read_journal(self.journal_path)
             size = self.journal_path.stat().st_size
-            if good != size:  # torn tail of a killed capture: drop it, keep every whole scanline
+            if whole != size:  # torn tail of a killed capture: drop it, keep every whole scanline
                 with open(self.journal_path, "r+b") as fh:
-                    fh.truncate(good)
-            self._done = {l.scan_index for l in lines}
+                    fh.truncate(whole)
+            # a damaged record stays in the journal (skipped when read): its scanline is missing
+            # and captured again, appended after the others
+            self._done = {l.scan_index for l in lines if 0 <= l.scan_index < self.plan.n_scanlines}
         elif (self.folder / "scanlines.npz").exists():
             self._done = set(range(self.plan.n_scanlines))
 
@@ -260,7 +271,7 @@ class SpotRecorder:
         if missing_l or missing_f:
             raise SessionError(f"spot {self.name!r} is incomplete: {len(missing_l)} scanlines and "
                                f"{len(missing_f)} frames missing", self.folder)
-        lines, _ = read_journal(self.journal_path)
+        lines, _, _ = read_journal(self.journal_path)
         by_index = {l.scan_index: l for l in lines}
         ordered = [by_index[i] for i in range(self.plan.n_scanlines)]
         npz = self.folder / "scanlines.npz"
@@ -362,6 +373,18 @@ class ScanSession:
         if not sj.exists():
             return "missing"
         return _read_json(sj).get("status", "in_progress")
+
+
+def holds_captured_scanlines(path) -> bool:
+    """Whether a (possibly interrupted) session folder holds at least one captured scanline."""
+    spots = Path(path) / "spots"
+    if not spots.is_dir():
+        return False
+    for folder in spots.iterdir():
+        journal = folder / "scanlines.journal"
+        if (folder / "scanlines.npz").exists() or (journal.exists() and journal.stat().st_size >= _RECORD):
+            return True
+    return False
 
 
 @dataclass

@@ -40,6 +40,15 @@ from typing import Any
 import numpy as np
 
 from ..errors import SceneModelError
+from ..json_fields import Ctx, relpath_problem  # noqa: F401  (relpath_problem: part of this API)
+from ..json_fields import as_dict as _as_dict
+from ..json_fields import as_list as _as_list
+from ..json_fields import Fields as _Fields
+from ..json_fields import is_number as _is_number
+from ..json_fields import join as _join
+from ..json_fields import json_type as _json_type
+from ..json_fields import number as _number
+from ..json_fields import vector as _vector
 from ..geometry import polygon_signed_area, quat_to_matrix
 
 FORMAT = "quake-scene-model"
@@ -139,135 +148,8 @@ def convex_hull_volume(points) -> float:
 # --------------------------------------------------------------------------
 # parsing helpers: each one names the field it is checking
 # --------------------------------------------------------------------------
-def _json_type(value) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "boolean"
-    if isinstance(value, (int, float)):
-        return "number"
-    if isinstance(value, str):
-        return "string"
-    if isinstance(value, (list, tuple)):
-        return "array"
-    if isinstance(value, dict):
-        return "object"
-    return type(value).__name__
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-class _Ctx:
-    """Where parsing happens (the file) so every error can name it."""
-
-    def __init__(self, source):
-        self.source = source
-
-    def error(self, fld: str, message: str) -> SceneModelError:
-        return SceneModelError(message, path=self.source, field=fld or None)
-
-
-def _join(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
-
-
-def _as_dict(ctx: _Ctx, value, fld: str) -> dict:
-    if not isinstance(value, dict):
-        raise ctx.error(fld, f"must be an object, got {_json_type(value)}")
-    for k in value:
-        if not isinstance(k, str):
-            raise ctx.error(fld, f"keys must be strings, got {k!r}")
-    return value
-
-
-def _as_list(ctx: _Ctx, value, fld: str) -> list:
-    if not isinstance(value, (list, tuple)):
-        raise ctx.error(fld, f"must be an array, got {_json_type(value)}")
-    return list(value)
-
-
-class _Fields:
-    """Reads the keys of one JSON object and remembers which were known."""
-
-    def __init__(self, ctx: _Ctx, data, path: str, known: tuple[str, ...]):
-        self.ctx = ctx
-        self.path = path
-        self.data = _as_dict(ctx, data, path)
-        self.known = known
-
-    def f(self, key: str) -> str:
-        return _join(self.path, key)
-
-    def has(self, key: str) -> bool:
-        return key in self.data and self.data[key] is not None
-
-    def get(self, key: str, required: bool = True, default=None):
-        if key not in self.data or (self.data[key] is None and not required):
-            if required:
-                raise self.ctx.error(self.f(key), "missing required field")
-            return default
-        return self.data[key]
-
-    def number(self, key: str, required: bool = True, default=None, *, gt=None, ge=None,
-               le=None, unit: str = "") -> float | None:
-        if not required and not self.has(key):
-            return default
-        return _number(self.ctx, self.get(key), self.f(key), gt=gt, ge=ge, le=le, unit=unit)
-
-    def string(self, key: str, required: bool = True, default=None) -> str | None:
-        if not required and not self.has(key):
-            return default
-        value = self.get(key)
-        if not isinstance(value, str):
-            raise self.ctx.error(self.f(key), f"must be a string, got {_json_type(value)}")
-        if not value.strip():
-            raise self.ctx.error(self.f(key), "must not be empty")
-        return value
-
-    def extras(self) -> dict:
-        out = {}
-        for k, v in self.data.items():
-            if k in self.known:
-                continue
-            try:  # extras are written back as JSON: they must stay JSON
-                json.dumps(v, allow_nan=False)
-            except (TypeError, ValueError) as exc:
-                raise self.ctx.error(self.f(k), f"extra field is not plain JSON data ({exc})") from None
-            out[k] = copy.deepcopy(v)
-        return out
-
-
-def _number(ctx: _Ctx, value, fld: str, *, gt=None, ge=None, le=None, unit: str = "") -> float:
-    if not _is_number(value):
-        raise ctx.error(fld, f"must be a number, got {_json_type(value)}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise ctx.error(fld, f"must be a finite number, got {x}")
-    u = f" {unit}" if unit else ""
-    if gt is not None and not x > gt:
-        raise ctx.error(fld, f"must be > {gt:g}{u}, got {x:g}")
-    if ge is not None and not x >= ge:
-        raise ctx.error(fld, f"must be >= {ge:g}{u}, got {x:g}")
-    if le is not None and not x <= le:
-        raise ctx.error(fld, f"must be <= {le:g}{u}, got {x:g}")
-    return x
-
-
-def _vector(ctx: _Ctx, value, fld: str, n: int, what: str | None = None) -> tuple[float, ...]:
-    what = what or {2: "[x, y]", 3: "[x, y, z]"}.get(n, "")
-    if not isinstance(value, (list, tuple)) or len(value) != n:
-        got = f"{len(value)} values" if isinstance(value, (list, tuple)) else _json_type(value)
-        raise ctx.error(fld, f"must be an array of {n} numbers {what}, got {got}")
-    out = []
-    for k, x in enumerate(value):
-        if not _is_number(x):
-            raise ctx.error(fld, f"component {k} must be a number, got {_json_type(x)}")
-        if not math.isfinite(float(x)):
-            raise ctx.error(fld, f"component {k} must be a finite number, got {float(x)}")
-        out.append(float(x))
-    return tuple(out)
+class _Ctx(Ctx):
+    error_type = SceneModelError
 
 
 def _quaternion(ctx: _Ctx, value, fld: str) -> tuple[float, float, float, float]:
@@ -288,28 +170,6 @@ def _relpath(ctx: _Ctx, value, fld: str, suffixes: tuple[str, ...]) -> str:
     if not value.lower().endswith(suffixes):
         raise ctx.error(fld, f"path {value!r} must end in {' or '.join(suffixes)}")
     return value
-
-
-def relpath_problem(relpath: str) -> str | None:
-    """Why ``relpath`` is not an acceptable in-folder path, or None if it is.
-
-    Only the spelling is checked here (no file system): empty, absolute
-    (``/x``, ``C:\\x``, ``\\\\server``), backslash separators, ``.`` / ``..``
-    components, or an empty component (``a//b``).
-    """
-    if not relpath:
-        return "path must not be empty"
-    if relpath.startswith(("/", "\\")) or re.match(r"[A-Za-z]:", relpath):
-        return (f"absolute path {relpath!r} is not allowed: paths are relative to the "
-                "scene folder and must stay inside it")
-    if "\\" in relpath:
-        return f"path {relpath!r} uses '\\'; write '/' as the separator"
-    parts = relpath.split("/")
-    if ".." in parts:
-        return f"path {relpath!r} contains '..': paths must stay inside the scene folder"
-    if any(p in ("", ".") for p in parts):
-        return f"path {relpath!r} has an empty or '.' component; write it plainly (a/b.ply)"
-    return None
 
 
 def _ident(ctx: _Ctx, fl: _Fields, key: str = "id") -> str:

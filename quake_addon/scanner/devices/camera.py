@@ -92,6 +92,19 @@ def _prop(cv2, name: str) -> int | None:
 _FILE_BACKENDS = {"FFMPEG", "CV_IMAGES", "CV_MJPEG", "IMAGES", "MJPEG", "GSTREAMER"}
 
 
+def _probe(cv2, dev):
+    """``cv2.VideoCapture(dev)`` with OpenCV's own log silenced: a missing device otherwise prints
+    backend warnings (V4L2, obsensor) before our one-line error."""
+    level = cv2.getLogLevel() if hasattr(cv2, "getLogLevel") else None
+    if level is not None:
+        cv2.setLogLevel(0)          # LOG_LEVEL_SILENT
+    try:
+        return cv2.VideoCapture(dev)
+    finally:
+        if level is not None:
+            cv2.setLogLevel(level)
+
+
 class OpenCVCamera(_ContextManaged, Camera):
     """A camera (device index, device path) or a video file through ``cv2.VideoCapture``.
 
@@ -99,17 +112,29 @@ class OpenCVCamera(_ContextManaged, Camera):
     ``CAP_PROP_FRAME_WIDTH/HEIGHT``; the properties report what the device delivers.
     A failed grab is retried ``retries`` times (``retry_delay_s`` apart) before
     :class:`CameraError`.
+
+    A live camera keeps streaming while the head turns, and V4L2 queues its frames (OpenCV asks
+    for 4 buffers): a plain ``read()`` after the head stopped returns a frame exposed while it
+    was still moving.  So ``open()`` asks for ``CAP_PROP_BUFFERSIZE`` = 1 where the backend
+    supports it, and every grab first discards ``flush_frames`` queued frames (1 where the
+    buffer size took, else ``flush_frames``), then reads the frame it returns.  The frame
+    carries its capture time: the host clock when it arrived (``timestamp_s``) and, where the
+    backend gives one (V4L2: the driver's buffer time), ``info["device_time_ms"]``.  Video files
+    are not flushed (their frames do not age).
     """
 
     def __init__(self, device: int | str, width: int = 1280, height: int = 1024, *, retries: int = 3,
-                 retry_delay_s: float = 0.05, clock: Callable[[], float] = time.monotonic):
+                 retry_delay_s: float = 0.05, flush_frames: int = 4,
+                 clock: Callable[[], float] = time.monotonic):
         self.device = device
         self._req = (int(width), int(height))
         self._size = (int(width), int(height))
         self.retries = int(retries)
         self.retry_delay_s = float(retry_delay_s)
+        self.flush_frames = max(0, int(flush_frames))
         self.clock = clock
         self._cap = None
+        self._queued = self.flush_frames     # frames that may wait in the driver's queue
         self._backend: str | None = None
         self._index = 0
 
@@ -123,7 +148,7 @@ class OpenCVCamera(_ContextManaged, Camera):
             dev = int(dev)
         if isinstance(dev, str) and "://" not in dev and "%" not in dev and not os.path.exists(dev):
             raise CameraError(self.device, "cannot open camera: no such file or device")
-        cap = cv2.VideoCapture(dev)
+        cap = _probe(cv2, dev)
         if not cap.isOpened():
             cap.release()
             raise CameraError(self.device, "cannot open camera (not connected, busy, or not a video source)")
@@ -132,6 +157,17 @@ class OpenCVCamera(_ContextManaged, Camera):
             self._backend = cap.getBackendName()
         except cv2.error:       # pragma: no cover - backends without a name
             self._backend = None
+        if self.live:
+            bufsize = _prop(cv2, "CAP_PROP_BUFFERSIZE")
+            took = False
+            if bufsize is not None:
+                try:
+                    took = bool(cap.set(bufsize, 1)) and int(cap.get(bufsize)) == 1
+                except cv2.error:
+                    took = False
+            self._queued = min(1, self.flush_frames) if took else self.flush_frames
+        else:
+            self._queued = 0
         cap.set(cv2.CAP_PROP_FRAME_WIDTH, self._req[0])
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self._req[1])
         w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
@@ -158,6 +194,11 @@ class OpenCVCamera(_ContextManaged, Camera):
     @property
     def backend(self) -> str | None:
         return self._backend
+
+    @property
+    def live(self) -> bool:
+        """A camera (frames age in its queue), not a video file or image sequence."""
+        return (self._backend or "").upper() not in _FILE_BACKENDS
 
     # -- readback --------------------------------------------------------------------
     def _read_prop(self, name: str) -> float | None:
@@ -207,6 +248,11 @@ class OpenCVCamera(_ContextManaged, Camera):
         if self._cap is None:
             raise CameraError(self.device, "camera is not open (call open() first)")
         attempts = self.retries + 1
+        for _ in range(self._queued):        # frames exposed before the head stopped
+            try:
+                self._cap.grab()
+            except cv2.error:
+                break
         for attempt in range(attempts):
             try:
                 ok, img = self._cap.read()
@@ -232,6 +278,9 @@ class OpenCVCamera(_ContextManaged, Camera):
             rgb = np.clip(rgb, 0, 255).astype(np.uint8)
         self._size = (rgb.shape[1], rgb.shape[0])
         settings = self.settings()
+        device_ms = self._read_prop("CAP_PROP_POS_MSEC") if self.live else None
+        if device_ms is not None and device_ms > 0:
+            settings["device_time_ms"] = device_ms
         index = self._index
         self._index += 1
         return CameraFrame(image=rgb, exposure=settings["exposure"], wb_gains=None, timestamp_s=ts,
