@@ -173,3 +173,37 @@ def relpath_problem(relpath: str, folder: str = "scene folder") -> str | None:
     if any(p in ("", ".") for p in parts):
         return f"path {relpath!r} has an empty or '.' component; write it plainly (a/b.ply)"
     return None
+
+
+#: Deepest nesting any of our documents needs is about 6 (a room spec's furniture parameters); 64
+#: leaves room for users' extras and stops a hostile file before Python's recursion limit does.
+MAX_DEPTH = 64
+
+
+def check_depth(data, source=None, error_type=QuakeError, limit: int = MAX_DEPTH) -> None:
+    """Refuse a document nested deeper than ``limit`` (checked without recursion)."""
+    stack = [(data, 1)]
+    while stack:
+        value, depth = stack.pop()
+        if isinstance(value, dict):
+            children = value.values()
+        elif isinstance(value, (list, tuple)):
+            children = value
+        else:
+            continue
+        if depth > limit:
+            raise error_type(f"nested deeper than {limit} levels: not a document this program writes", source)
+        stack.extend((c, depth + 1) for c in children)
+
+
+def loads(text: str, source=None, error_type=QuakeError, *, object_pairs_hook=None, limit: int = MAX_DEPTH):
+    """``json.loads`` with one clear error for bad JSON and for nesting beyond ``limit``."""
+    try:
+        data = json.loads(text, object_pairs_hook=object_pairs_hook)
+    except json.JSONDecodeError as exc:
+        raise error_type(f"invalid JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})", source,
+                         line=exc.lineno) from None
+    except RecursionError:
+        raise error_type(f"nested deeper than {limit} levels: not a document this program writes", source) from None
+    check_depth(data, source, error_type, limit)
+    return data

@@ -47,7 +47,7 @@ def test_complete_spot(tmp_path):
     img = np.zeros((8, 10, 3), np.uint8)
     img[2, 3] = (255, 0, 0)
     for f in range(2):
-        rec.write_frame(f, img, {"exposure": 1.5, "wb_gains": [1, 1, 1]})
+        rec.write_frame(f, img, {"exposure": 1.5, "wb_gains": [1, 1, 1], "head_angle_deg": 5.0 * f})
     with pytest.raises(SessionError):
         load_spot(s.path, "s01")                      # not complete until finished
     rec.finish({"lrf": {"SERI": "H0001"}})
@@ -105,7 +105,7 @@ def test_one_damaged_record_does_not_discard_the_later_ones(tmp_path):
         rec2.append_scanline(line(i))                 # captured again: scanline 3 and 8..19
     img = np.zeros((8, 10, 3), np.uint8)
     for f in range(2):
-        rec2.write_frame(f, img, {})
+        rec2.write_frame(f, img, {"head_angle_deg": 5.0 * f})
     rec2.finish()
     spot = load_spot(s.path, "s01")
     assert all(np.array_equal(spot.ranges_mm[i], line(i).ranges_mm) for i in range(20))

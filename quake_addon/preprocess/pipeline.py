@@ -62,6 +62,8 @@ import numpy as np
 
 from ..atomic import atomic_path, json_safe, remove_stale_temporaries, write_json_atomic
 from ..errors import QuakeError
+from ..json_fields import relpath_problem
+from ..scanner.session import ScanSession, check_spot_name, read_spot_info
 from . import evaluation
 from .normals import grid_normals, normal_image
 from .panorama import (PanoramaParams, distance_image, fill_uncovered, panorama_centre, sample_panorama,
@@ -173,11 +175,9 @@ def spot_fingerprint(session_dir, spot: str, params: PreprocessParams, *, with_t
     h = hashlib.sha256()
     header = {"version": PIPELINE_VERSION, "params": params.to_dict(), **evaluation.fingerprint_fields(with_truth)}
     h.update(json.dumps(header, sort_keys=True).encode())
-    info = json.loads((folder / "spot.json").read_text(encoding="utf-8"))
+    info = read_spot_info(session_dir, spot)
     h.update(json.dumps(info.get("meta", {}), sort_keys=True, default=str).encode())
-    cal_name = json.loads((session_dir / "session.json").read_text(encoding="utf-8")).get(
-        "calibration", "calibration.json")
-    for p in [session_dir / cal_name, folder / "scanlines.npz"]:
+    for p in [ScanSession.open(session_dir).calibration_path, folder / "scanlines.npz"]:
         h.update(p.name.encode())
         _hash_file(h, p)
     for meta in sorted((folder / "frames").glob("frame_*.json")):
@@ -259,8 +259,7 @@ def preprocess_spot(session_dir, spot_name: str, out_folder, params: PreprocessP
 
     t0 = time.perf_counter()
     scan = load_spot(session_dir, spot_name)
-    sj = json.loads((session_dir / "session.json").read_text(encoding="utf-8"))
-    cal = load_calibration(session_dir / sj.get("calibration", "calibration.json"))
+    cal = load_calibration(ScanSession.open(session_dir).calibration_path)
     psi = np.radians(np.asarray(scan.head_angle_deg, dtype=np.float64))
     full = is_full_turn(psi)
     lrf_offset = np.asarray(cal.lrf.offset_m, dtype=np.float64)
@@ -395,11 +394,12 @@ def preprocess_session(session_dir, out_dir, spots: Iterable[str] | None = None,
     Returns ``{"session", "out_dir", "spots": [{"spot", "skipped", "points", "seconds", "metrics"
     | "reason"}], "seconds"}``; the same summary is written to ``out_dir/summary.json``.
     """
-    from ..scanner.session import ScanSession
     t0 = time.perf_counter()
     session_dir, out_dir = Path(session_dir), Path(out_dir)
     session = ScanSession.open(session_dir)
     names = list(session.info["spots"]) if spots is None else list(spots)
+    for name in names:                       # a name is a folder under the session and under out_dir
+        check_spot_name(name, session_dir / "session.json", "--spots" if spots is not None else "spots")
     params = PreprocessParams(panorama_height=int(panorama_height), spatial_sigma_px=float(spatial_sigma_px),
                               distance_sigma_m=float(distance_sigma_m), intensity_sigma=float(intensity_sigma),
                               intensity_noise_factor=float(intensity_noise_factor), filter_order=int(filter_order), depth_aware=bool(depth_aware), cloud_half=cloud_half,
@@ -421,7 +421,7 @@ def preprocess_session(session_dir, out_dir, spots: Iterable[str] | None = None,
                 say(f"preprocess {name}: skipped ({status})")
                 results.append({"spot": name, "skipped": True, "reason": status})
                 continue
-            spot_meta = json.loads((session_dir / "spots" / name / "spot.json").read_text(encoding="utf-8"))
+            spot_meta = read_spot_info(session_dir, name)
             evaluate = evaluation.spot_has_truth(want_evaluation, spot_meta)
             t_fp = time.perf_counter()
             fp = spot_fingerprint(session_dir, name, params, with_truth=evaluate)
@@ -481,6 +481,7 @@ class PreprocessedSpot:
 
 def load_preprocessed_spot(out_dir, spot: str) -> PreprocessedSpot:
     """A preprocessed spot of ``out_dir``; :class:`PreprocessError` when it is missing or unfinished."""
+    check_spot_name(spot, Path(out_dir))
     folder = Path(out_dir) / spot
     sj = folder / "spot.json"
     if not sj.exists():
@@ -489,13 +490,25 @@ def load_preprocessed_spot(out_dir, spot: str) -> PreprocessedSpot:
     try:
         info = json.loads(sj.read_text(encoding="utf-8"))
         metrics = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise PreprocessError(f"cannot read preprocessed spot ({exc})", folder) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise PreprocessError(f"cannot read preprocessed spot ({exc.__class__.__name__}: {exc})", folder) from None
+    if not isinstance(info, dict) or not isinstance(metrics, dict):
+        raise PreprocessError("spot.json and metrics.json must each hold a JSON object", folder)
     if info.get("format") != OUT_FORMAT or info.get("status") != "complete":
         raise PreprocessError("not a complete preprocessed spot", sj)
-    if int(info.get("version", 0)) > PIPELINE_VERSION:
+    version = info.get("version", 0)
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise PreprocessError(f"field 'version' must be an integer, got {version!r}", sj)
+    if version > PIPELINE_VERSION:
         raise PreprocessError(f"preprocessed with a newer version ({info.get('version')}); upgrade", sj)
-    missing = [f for f in info.get("files", ARTIFACTS) if not (folder / f).exists()]
+    files = info.get("files", ARTIFACTS)
+    if not isinstance(files, list):
+        raise PreprocessError("field 'files' must be a list of file names", sj)
+    for f in files:
+        problem = relpath_problem(f, "preprocessed spot folder")
+        if problem:
+            raise PreprocessError(f"field 'files': {problem}", sj)
+    missing = [f for f in files if not (folder / f).exists()]
     if missing:
         raise PreprocessError(f"files missing: {', '.join(missing)}; run preprocessing again", folder)
     return PreprocessedSpot(name=spot, folder=folder, info=info, metrics=metrics)

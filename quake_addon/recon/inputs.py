@@ -114,8 +114,8 @@ def _load_spot_folder(folder: Path) -> ScanInput:
     marker = folder / "spot.json"
     try:
         info = json.loads(marker.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ReconError(f"cannot read the spot marker ({exc})", marker) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise ReconError(f"cannot read the spot marker ({exc.__class__.__name__}: {exc})", marker) from None
     if not isinstance(info, dict) or info.get("format") != SPOT_FORMAT:
         raise ReconError(f"not a preprocessed spot (format is not {SPOT_FORMAT!r})", marker)
     if info.get("status") != "complete":

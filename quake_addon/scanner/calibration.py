@@ -469,8 +469,6 @@ def load_calibration(path: str | os.PathLike) -> ScannerCalibration:
         raise CalibrationError("calibration file not found", path=path) from None
     except (OSError, UnicodeDecodeError) as e:
         raise CalibrationError(f"cannot read: {e}", path=path) from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise CalibrationError(f"not valid JSON: {e.msg}", path=path, line=e.lineno) from None
+    from .. import json_fields
+    doc = json_fields.loads(text, path, CalibrationError)
     return calibration_from_dict(doc, path)

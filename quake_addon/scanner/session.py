@@ -40,6 +40,8 @@ import numpy as np
 
 from ..atomic import atomic_path, write_json_atomic
 from ..errors import QuakeError
+from ..json_fields import Ctx, Fields, as_dict, as_list, json_type, relpath_problem
+from ..json_fields import loads as json_loads
 
 SESSION_FORMAT = "quake-scan-session"
 SESSION_VERSION = 1
@@ -151,9 +153,16 @@ class CapturePlan:
                 "frame_step_deg": self.frame_step_deg, "n_scanlines": self.n_scanlines, "n_frames": self.n_frames}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "CapturePlan":
-        return cls(turn_deg=float(d["turn_deg"]), scanline_step_deg=float(d["scanline_step_deg"]),
-                   frame_step_deg=float(d["frame_step_deg"]))
+    def from_dict(cls, d, source=None, path: str = "plan") -> "CapturePlan":
+        """A plan read from a spot.json; one :class:`SessionError` naming the field if it is malformed."""
+        fl = Fields(Ctx(source, SessionError), d, path, ("turn_deg", "scanline_step_deg", "frame_step_deg",
+                                                          "n_scanlines", "n_frames"))
+        plan = cls(turn_deg=fl.number("turn_deg", gt=0, le=360, unit="deg"),
+                   scanline_step_deg=fl.number("scanline_step_deg", gt=0, le=360, unit="deg"),
+                   frame_step_deg=fl.number("frame_step_deg", gt=0, le=360, unit="deg"))
+        if not 1 <= plan.n_scanlines <= 100_000:
+            raise SessionError(f"{plan.n_scanlines} scanlines per spot is not a plan", source, field=path)
+        return plan
 
 
 class SpotRecorder:
@@ -174,13 +183,12 @@ class SpotRecorder:
     # -- opening / resuming ---------------------------------------------------
     @classmethod
     def open(cls, session: "ScanSession", name: str, plan: CapturePlan, meta: dict | None = None) -> "SpotRecorder":
-        if not _NAME.fullmatch(name):
-            raise SessionError(f"spot name {name!r} must be 1-64 letters, digits, '_' or '-'", session.path)
+        check_spot_name(name, session.path)
         folder = session.path / "spots" / name
         spot_json = folder / "spot.json"
         if spot_json.exists():
-            info = _read_json(spot_json)
-            old_plan = CapturePlan.from_dict(info.get("plan", {}))
+            info = read_spot_info(session.path, name)
+            old_plan = CapturePlan.from_dict(info["plan"], spot_json)
             if old_plan.to_dict() != plan.to_dict():
                 raise SessionError(f"spot {name!r} was started with another plan ({old_plan.to_dict()}); "
                                    "use a new session or the same plan", spot_json)
@@ -304,14 +312,85 @@ class SpotRecorder:
 def _read_json(path: Path) -> dict:
     try:
         with open(path, encoding="utf-8") as fh:
-            data = json.load(fh)
+            text = fh.read()
     except FileNotFoundError:
         raise SessionError("file not found", path) from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise SessionError(f"cannot read JSON ({exc})", path) from None
+    data = json_loads(text, path, SessionError)
     if not isinstance(data, dict):
-        raise SessionError("expected a JSON object", path)
+        raise SessionError(f"expected a JSON object, got {json_type(data)}", path)
     return data
+
+
+def check_spot_name(name, source=None, field: str | None = None) -> str:
+    """A spot name is a folder name inside the session (and the preprocessed folder): 1-64 letters,
+    digits, '_' or '-', so no name can point outside them."""
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        shown = name if isinstance(name, str) else json_type(name)
+        raise SessionError(f"spot name {shown!r} must be 1-64 letters, digits, '_' or '-'", source, field=field)
+    return name
+
+
+def _session_info(data, sj: Path) -> dict:
+    """session.json checked field by field (the documents of ``docs/scan_session.md``)."""
+    ctx = Ctx(sj, SessionError)
+    fl = Fields(ctx, data, "", ())
+    if fl.data.get("format") != SESSION_FORMAT:
+        raise SessionError(f"not a scan session (format {fl.data.get('format')!r})", sj)
+    version = fl.data.get("version")
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise ctx.error("version", f"must be a positive integer, got {version!r}")
+    if version > SESSION_VERSION:
+        raise SessionError(f"session version {version} is newer than this program reads "
+                           f"({SESSION_VERSION}); upgrade", sj)
+    if "source" in fl.data:
+        src = as_dict(ctx, fl.data["source"], "source")
+        for key in ("kind", "description", "fingerprint"):
+            if key in src and not isinstance(src[key], str):
+                raise ctx.error(f"source.{key}", f"must be a string, got {json_type(src[key])}")
+    calibration = fl.data.get("calibration", "calibration.json")
+    problem = relpath_problem(calibration, "session folder")
+    if problem:
+        raise ctx.error("calibration", problem)
+    spots = as_list(ctx, fl.get("spots"), "spots")
+    for k, name in enumerate(spots):
+        check_spot_name(name, sj, f"spots[{k}]")
+    if len(set(spots)) != len(spots):
+        raise ctx.error("spots", "names a spot twice")
+    return fl.data
+
+
+def read_spot_info(session_path, name: str) -> dict:
+    """spots/<name>/spot.json checked: name, status, plan and meta."""
+    check_spot_name(name, Path(session_path) / "session.json")
+    sj = Path(session_path) / "spots" / name / "spot.json"
+    info = _read_json(sj)
+    ctx = Ctx(sj, SessionError)
+    status = info.get("status", "in_progress")
+    if status not in ("in_progress", "complete"):
+        raise ctx.error("status", f"must be \"in_progress\" or \"complete\", got {status!r}")
+    info["status"] = status
+    if "plan" not in info:
+        raise ctx.error("plan", "missing required field")
+    CapturePlan.from_dict(info["plan"], sj)
+    info["meta"] = as_dict(ctx, info.get("meta", {}), "meta")
+    return info
+
+
+def _inside(root: Path, relpath: str, source, field: str) -> Path:
+    """``root / relpath`` after the spelling rule, also refusing a symbolic link that leaves ``root``."""
+    problem = relpath_problem(relpath, "session folder")
+    if problem:
+        raise SessionError(problem, source, field=field)
+    path = root / relpath
+    try:
+        outside = not path.resolve().is_relative_to(root.resolve())
+    except OSError as exc:
+        raise SessionError(f"cannot resolve {relpath!r} ({exc})", source, field=field) from None
+    if outside:
+        raise SessionError(f"{relpath!r} leads outside the session folder", source, field=field)
+    return path
 
 
 class ScanSession:
@@ -328,9 +407,10 @@ class ScanSession:
         sj = path / "session.json"
         if sj.exists():
             s = cls.open(path)
-            if s.info.get("source", {}).get("fingerprint") != source.get("fingerprint"):
+            theirs = s.info.get("source", {})
+            if theirs.get("fingerprint") != source.get("fingerprint"):
                 raise SessionError("this folder holds a session of another source "
-                                   f"({s.info.get('source', {}).get('description')}); choose a new --out", sj)
+                                   f"({theirs.get('description')}); choose a new --out", sj)
             return s
         if path.exists() and any(path.iterdir()):
             raise SessionError("folder exists and is not a scan session; choose an empty or new folder", path)
@@ -347,15 +427,13 @@ class ScanSession:
     def open(cls, path) -> "ScanSession":
         path = Path(path)
         sj = path / "session.json"
-        info = _read_json(sj)
-        if info.get("format") != SESSION_FORMAT:
-            raise SessionError(f"not a scan session (format {info.get('format')!r})", sj)
-        if not isinstance(info.get("version"), int) or info["version"] > SESSION_VERSION:
-            raise SessionError(f"session version {info.get('version')!r} is newer than this program reads "
-                               f"({SESSION_VERSION}); upgrade", sj)
-        if not isinstance(info.get("spots"), list):
-            raise SessionError("field 'spots' must be a list", sj)
-        return cls(path, info)
+        return cls(path, _session_info(_read_json(sj), sj))
+
+    @property
+    def calibration_path(self) -> Path:
+        """The calibration file named by session.json (inside the session folder)."""
+        return _inside(self.path, self.info.get("calibration", "calibration.json"), self.path / "session.json",
+                       "calibration")
 
     def add_spot(self, name: str, plan: CapturePlan, meta: dict | None = None) -> SpotRecorder:
         rec = SpotRecorder.open(self, name, plan, meta)
@@ -366,13 +444,14 @@ class ScanSession:
 
     def calibration(self):
         from .calibration import load_calibration
-        return load_calibration(self.path / self.info.get("calibration", "calibration.json"))
+        return load_calibration(self.calibration_path)
 
     def spot_status(self, name: str) -> str:
+        check_spot_name(name, self.path / "session.json")
         sj = self.path / "spots" / name / "spot.json"
         if not sj.exists():
             return "missing"
-        return _read_json(sj).get("status", "in_progress")
+        return read_spot_info(self.path, name)["status"]
 
 
 def holds_captured_scanlines(path) -> bool:
@@ -402,25 +481,67 @@ class SpotScan:
     meta: dict = field(default_factory=dict)
 
 
+#: scanlines.npz: array name -> (dtype kind, per-scanline shape)
+_NPZ_ARRAYS = {"scan_index": ("i", ()), "target_angle_deg": ("f", ()), "servo_position": ("i", ()),
+               "head_angle_deg": ("f", ()), "head_angle_after_deg": ("f", ()), "lrf_timestamp_ms": ("i", ()),
+               "host_time_s": ("f", ()), "ranges_mm": ("i", (STEPS,)), "intensity": ("i", (STEPS,))}
+
+
+def _frame_meta(path: Path) -> dict:
+    """A frame's JSON sidecar checked: the head angle it was grabbed at, exposure and gains."""
+    from ..json_fields import is_number, number, vector
+    meta = _read_json(path)
+    ctx = Ctx(path, SessionError)
+    index = meta.get("index")
+    if not isinstance(index, int) or isinstance(index, bool) or index < 0:
+        raise ctx.error("index", f"must be a frame number (0 or more), got {index!r}")
+    angle = "head_angle_deg" if meta.get("head_angle_deg") is not None else "target_angle_deg"
+    if meta.get(angle) is None:
+        raise ctx.error("head_angle_deg", "missing required field")
+    number(ctx, meta[angle], angle)
+    if meta.get("exposure") is not None:
+        number(ctx, meta["exposure"], "exposure", gt=0)
+    if meta.get("wb_gains") is not None:
+        vector(ctx, meta["wb_gains"], "wb_gains", 3, "[R, G, B]")
+    for key in ("timestamp_s", "head_stopped_s"):
+        if key in meta and meta[key] is not None and not is_number(meta[key]):
+            raise ctx.error(key, f"must be a number, got {json_type(meta[key])}")
+    return meta
+
+
 def load_spot(session_path, name: str) -> SpotScan:
-    folder = Path(session_path) / "spots" / name
+    """A complete spot, every file checked: one :class:`SessionError` naming the file and field."""
+    session_path = Path(session_path)
+    folder = session_path / "spots" / name
     sj = folder / "spot.json"
-    info = _read_json(sj)
+    info = read_spot_info(session_path, name)
     if info.get("status") != "complete":
         raise SessionError(f"spot {name!r} is not complete (status {info.get('status')!r}); resume the scan first", sj)
+    plan = CapturePlan.from_dict(info["plan"], sj)
     npz = folder / "scanlines.npz"
     try:
         with np.load(npz, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
     except Exception as exc:
         raise SessionError(f"cannot read scanlines ({exc.__class__.__name__}: {exc})", npz) from None
-    if data["ranges_mm"].ndim != 2 or data["ranges_mm"].shape[1] != STEPS:
-        raise SessionError(f"ranges must be (K, {STEPS}), got {data['ranges_mm'].shape}", npz)
+    k = plan.n_scanlines
+    for key, (kind, shape) in _NPZ_ARRAYS.items():
+        if key not in data:
+            raise SessionError("array missing", npz, field=key)
+        arr = data[key]
+        if arr.shape != (k, *shape):
+            raise SessionError(f"shape must be {(k, *shape)} (the plan's {k} scanlines), got {arr.shape}", npz,
+                               field=key)
+        if arr.dtype.kind not in ("iu" if kind == "i" else "fiu"):
+            raise SessionError(f"must hold {'integers' if kind == 'i' else 'numbers'}, got {arr.dtype}", npz,
+                               field=key)
+        if kind == "f" and not np.isfinite(arr).all():
+            raise SessionError("holds a value that is not finite", npz, field=key)
     frames = []
     for meta_path in sorted((folder / "frames").glob("frame_*.json")):
         png = meta_path.with_suffix(".png")
         if png.exists():
-            frames.append((png, _read_json(meta_path)))
+            frames.append((png, _frame_meta(meta_path)))
     return SpotScan(name=name, ranges_mm=data["ranges_mm"], intensity=data["intensity"],
                     head_angle_deg=data["head_angle_deg"], servo_position=data["servo_position"],
                     target_angle_deg=data["target_angle_deg"], lrf_timestamp_ms=data["lrf_timestamp_ms"],

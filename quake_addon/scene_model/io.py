@@ -24,6 +24,7 @@ from typing import Mapping, NamedTuple
 
 import numpy as np
 
+from .. import json_fields
 from ..atomic import atomic_path, write_json_atomic
 from ..errors import SceneModelError
 from .schema import SCENE_FILE, SceneModel, relpath_problem
@@ -127,12 +128,8 @@ def load_scene_model(folder_or_scene_json: str | os.PathLike, *, check_files_exi
         raise SceneModelError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", scene) from None
     except OSError as exc:
         raise SceneModelError(f"cannot read: {exc.strerror}", scene) from None
-    try:
-        # NaN/Infinity parse to floats here and are refused with their field path below.
-        data = json.loads(text, object_pairs_hook=_refuse_duplicate_keys(scene))
-    except json.JSONDecodeError as exc:
-        raise SceneModelError(f"invalid JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})",
-                              scene, line=exc.lineno) from None
+    # NaN/Infinity parse to floats here and are refused with their field path below.
+    data = json_fields.loads(text, scene, SceneModelError, object_pairs_hook=_refuse_duplicate_keys(scene))
     model = SceneModel.from_dict(data, source=scene)
     if check_files_exist:
         check_files(model, scene.parent, source=scene)

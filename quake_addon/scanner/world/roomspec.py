@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from ... import json_fields
 from ...atomic import write_json_atomic
 from ...errors import QuakeError
 from ...geometry import distance_to_edges, points_in_polygon, polygon_signed_area
@@ -788,6 +789,7 @@ def load_room_spec(path_or_dict, *, check_layout: bool = True) -> RoomSpec:
     if isinstance(path_or_dict, RoomSpec):
         return path_or_dict
     if isinstance(path_or_dict, dict):
+        json_fields.check_depth(path_or_dict, None, RoomSpecError)
         return parse_room_spec(path_or_dict, None, check_layout=check_layout)
     path = Path(path_or_dict)
     try:
@@ -803,12 +805,11 @@ def load_room_spec(path_or_dict, *, check_layout: bool = True) -> RoomSpec:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise RoomSpecError(f"invalid TOML: {exc}", path) from None
+        except RecursionError:
+            raise RoomSpecError(f"nested deeper than {json_fields.MAX_DEPTH} levels: not a room spec", path) from None
     else:
-        try:
-            data = json.loads(text, object_pairs_hook=_refuse_duplicates(path))
-        except json.JSONDecodeError as exc:
-            raise RoomSpecError(f"invalid JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})",
-                                path, line=exc.lineno) from None
+        data = json_fields.loads(text, path, RoomSpecError, object_pairs_hook=_refuse_duplicates(path))
+    json_fields.check_depth(data, path, RoomSpecError)
     return parse_room_spec(data, path, check_layout=check_layout)
 
 
