@@ -152,18 +152,25 @@ def cmd_scene_check(args) -> int:
     return 0
 
 
+#: `quake scan --fault NAME[=N]`: name -> (device, field of LRFFaults / ServoFaults, None for a switch or
+#: the (lowest, highest) integer N, what N means)
+SCAN_FAULTS = {
+    "lrf-disconnect-after": ("lrf", "disconnect_after_scans", (0, None), "scans before the cable is cut"),
+    "lrf-corrupt-every": ("lrf", "corrupt_reply_every", (1, None), "every N-th scan reply damaged"),
+    "lrf-hardware-fault-after": ("lrf", "hardware_fault_after_scans", (0, None), "scans before the fault"),
+    "laser-fault": ("lrf", "laser_fault", None, ""),
+    "servo-stall-at": ("servo", "stall_at_position", (0, 4095), "servo position (0-4095)"),
+    "servo-overload": ("servo", "overload_error", None, ""),
+}
+
+
 def _parse_faults(items):
     """--fault NAME[=VALUE] options of `quake scan --emulate` (fault injection for drills and tests)."""
     from .scanner.emulators.dynamixel_emulator import ServoFaults
     from .scanner.emulators.hokuyo_emulator import LRFFaults
     lrf, servo = {}, {}
-    # name: (target, field, None for a switch or the (lowest, highest) integer value, what N means)
-    names = {"lrf-disconnect-after": (lrf, "disconnect_after_scans", (0, None), "scans before the cable is cut"),
-             "lrf-corrupt-every": (lrf, "corrupt_reply_every", (1, None), "every N-th scan reply damaged"),
-             "lrf-hardware-fault-after": (lrf, "hardware_fault_after_scans", (0, None), "scans before the fault"),
-             "laser-fault": (lrf, "laser_fault", None, ""),
-             "servo-stall-at": (servo, "stall_at_position", (0, 4095), "servo position (0-4095)"),
-             "servo-overload": (servo, "overload_error", None, "")}
+    names = {k: ({"lrf": lrf, "servo": servo}[dev], fld, bounds, meaning)
+             for k, (dev, fld, bounds, meaning) in SCAN_FAULTS.items()}
     for item in items or []:
         key, eq, value = item.partition("=")
         if key not in names:

@@ -119,3 +119,98 @@ def test_other_room_into_same_session_refused(tmp_path, capsys):
     run_emulated_scan("tiny", SPOT, tmp_path / "s", plan=CapturePlan(turn_deg=5.0))
     assert main(["scan", "--emulate", "storage", "--turn", "5", "--out", str(tmp_path / "s")]) == 1
     assert "another source" in capsys.readouterr().err
+
+
+# -- the fault matrix (issue 11): every fault the CLI offers, then a resume, gives the clean session --
+MATRIX_TURN = "10"                       # 20 scanlines, 2 frames
+TIME_ARRAYS = {"lrf_timestamp_ms", "host_time_s"}          # when, not what: differ between any two runs
+TIME_KEYS = {"timestamp_s", "head_stopped_s", "device_time_ms"}
+
+
+def _scan_cli(out, *extra):
+    return main(["scan", "--emulate", "tiny", "--spots", SPOT, "--turn", MATRIX_TURN, "--out", str(out), *extra])
+
+
+def _session_arrays(path):
+    import cv2
+    folder = path / "spots" / "s01"
+    with np.load(folder / "scanlines.npz") as z:
+        arrays = {k: z[k] for k in z.files if k not in TIME_ARRAYS}
+    frames = {}
+    for meta in sorted((folder / "frames").glob("frame_*.json")):
+        doc = {k: v for k, v in json.loads(meta.read_text()).items() if k not in TIME_KEYS}
+        frames[meta.stem] = (doc, cv2.imread(str(meta.with_suffix(".png")), cv2.IMREAD_UNCHANGED))
+    return arrays, frames
+
+
+@pytest.fixture(scope="module")
+def clean_matrix_session(tmp_path_factory):
+    out = tmp_path_factory.mktemp("matrix") / "clean"
+    assert _scan_cli(out) == 0
+    return _session_arrays(out)
+
+
+def _fault_cases():
+    from quake_addon.cli import SCAN_FAULTS
+    from quake_addon.scanner.calibration import default_calibration
+    zero = default_calibration(seed=0).servo.zero_position
+    values = {"lrf-disconnect-after": "7", "lrf-corrupt-every": "3", "lrf-hardware-fault-after": "7",
+              "servo-stall-at": str((zero + 60) % 4096)}
+    assert set(values) | {"laser-fault", "servo-overload"} == set(SCAN_FAULTS)   # a new fault needs a case
+    return [name + (f"={values[name]}" if name in values else "") for name in SCAN_FAULTS]
+
+
+@pytest.mark.parametrize("fault", _fault_cases())
+def test_every_fault_then_a_resume_gives_the_clean_session(tmp_path, capsys, clean_matrix_session, fault):
+    out = tmp_path / "s"
+    first = _scan_cli(out, "--fault", fault)
+    err = capsys.readouterr().err
+    if first != 0:
+        last = err.strip().splitlines()[-1]
+        assert last.startswith("quake scan: error:") and "Traceback" not in err, err
+    assert _scan_cli(out) == 0                      # the device fixed: the same command resumes
+    arrays, frames = _session_arrays(out)
+    clean_arrays, clean_frames = clean_matrix_session
+    assert arrays.keys() == clean_arrays.keys()
+    for key in clean_arrays:
+        assert np.array_equal(arrays[key], clean_arrays[key]), (fault, key)
+    assert frames.keys() == clean_frames.keys()
+    for name, (doc, pixels) in clean_frames.items():
+        assert frames[name][0] == doc and np.array_equal(frames[name][1], pixels), (fault, name)
+    if first == 0:                                  # one uninterrupted run: the sensor's clock only moves on
+        with np.load(out / "spots" / "s01" / "scanlines.npz") as z:
+            assert (np.diff(z["lrf_timestamp_ms"]) > 0).all()
+
+
+def test_bad_fault_values_and_seed_are_one_line(tmp_path, capsys):
+    """Issue 11: `servo-overload=0` still injected, `lrf-corrupt-every=-1` corrupted every reply,
+    `--seed -1` was an internal error, and a spot outside the room "completed"."""
+    for args, expect in [(["--fault", "servo-overload=0"], "takes no value"),
+                         (["--fault", "lrf-corrupt-every=-1"], "1 or more"),
+                         (["--fault", "lrf-corrupt-every=0"], "1 or more"),
+                         (["--fault", "servo-stall-at=5000"], "0..4095"),
+                         (["--seed", "-1"], "--seed must be 0 or more")]:
+        code = main(["scan", "--emulate", "tiny", "--spots", SPOT, "--turn", "5", "--out", str(tmp_path / "s"), *args])
+        err = capsys.readouterr().err
+        assert code == 1 and expect in err and err.count("\n") == 1, (args, err)
+    for spots, expect in [("99,99", "outside the room's floor plan"), ("0.01,1.0", "to a wall")]:
+        code = main(["scan", "--emulate", "tiny", "--spots", spots, "--turn", "5", "--out", str(tmp_path / "s")])
+        err = capsys.readouterr().err
+        assert code == 1 and expect in err and err.count("\n") == 1, (spots, err)
+    assert not (tmp_path / "s").exists()            # refused before anything was written
+
+
+def test_device_errors_say_resume_only_when_something_was_captured(tmp_path, capsys):
+    """Issue 11: after a device error the CLI always said "every completed scanline is kept ...
+    resume", even when nothing was captured; and a device scan without --camera could never finish."""
+    code = main(["scan", "--emulate", "tiny", "--spots", SPOT, "--turn", "5", "--out", str(tmp_path / "s"),
+                 "--fault", "laser-fault"])
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 1 and "nothing was captured" in last and "resume" not in last
+    code = main(["scan", "--emulate", "tiny", "--spots", SPOT, "--turn", "5", "--out", str(tmp_path / "t"),
+                 "--fault", "lrf-disconnect-after=3"])
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 1 and "every completed scanline is kept" in last and "resume" in last
+    code = main(["scan", "--lrf", "/dev/null", "--servo", "/dev/null", "--spot", "s01", "--out", str(tmp_path / "u")])
+    err = capsys.readouterr().err
+    assert code == 1 and "--camera" in err and err.count("\n") == 1 and not (tmp_path / "u").exists()
