@@ -595,3 +595,11 @@ def test_virtual_camera_renders_at_the_servo_angle(cal, room):
     bad.open()
     with pytest.raises(CameraError, match="head angle"):
         bad.grab()
+
+
+def test_a_missing_camera_is_one_line_without_opencv_warnings(capfd):
+    """Issue 11: `--camera 99` let OpenCV print backend warnings before our error."""
+    with pytest.raises(CameraError, match="99"):
+        OpenCVCamera(99).open()
+    out, err = capfd.readouterr()
+    assert "WARN" not in err and "ERROR" not in err and out == ""

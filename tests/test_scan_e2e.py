@@ -214,3 +214,20 @@ def test_device_errors_say_resume_only_when_something_was_captured(tmp_path, cap
     code = main(["scan", "--lrf", "/dev/null", "--servo", "/dev/null", "--spot", "s01", "--out", str(tmp_path / "u")])
     err = capsys.readouterr().err
     assert code == 1 and "--camera" in err and err.count("\n") == 1 and not (tmp_path / "u").exists()
+
+
+def test_a_damaged_journal_record_is_captured_again_and_said(tmp_path, capsys, clean_matrix_session):
+    out = tmp_path / "s"
+    assert _scan_cli(out, "--fault", "lrf-disconnect-after=12") == 1
+    journal = out / "spots" / "s01" / "scanlines.journal"
+    raw = bytearray(journal.read_bytes())
+    from quake_addon.scanner.session import _RECORD
+    assert len(raw) // _RECORD >= 8
+    raw[4 * _RECORD + 300] ^= 0xFF                       # scanline 4's record damaged on disk
+    journal.write_bytes(bytes(raw))
+    capsys.readouterr()
+    assert _scan_cli(out) == 0
+    assert "s01: 1 scanline(s) captured again" in capsys.readouterr().out
+    arrays, _ = _session_arrays(out)
+    for key, clean in clean_matrix_session[0].items():
+        assert np.array_equal(arrays[key], clean), key
