@@ -382,3 +382,17 @@ def test_report_times(models, capsys):
             print(f"\n{k}: {t['points']} points, {t['seconds']:.2f} s, triangles {t['triangles_marching_cubes']}"
                   f" -> {t['triangles']}, convex parts {t['convex_parts']} ({t['convex_s']:.2f} s)")
     assert set(TIMES) == set(OBJECTS)
+
+
+def test_xatlas_atlases_are_destroyed_only_after_they_settled(monkeypatch):
+    """xatlas' destructor can miss a worker thread that is just going to sleep and hang in join()
+    (seen in a full test run); an atlas is therefore kept alive SETTLE_S after its last use."""
+    from quake_addon.recon import object_texture, xatlas_lifetime
+    import trimesh
+    sphere = trimesh.creation.icosphere(2, radius=0.2)
+    xatlas_lifetime.release_settled(now=float("inf"))
+    vmap, faces, uv, w, h, _ = object_texture.atlas(sphere.vertices, sphere.faces)
+    assert len(faces) == len(sphere.faces) and w > 0 and h > 0
+    assert xatlas_lifetime.retired_count() >= 1                  # not destroyed on return
+    later = __import__("time").monotonic() + xatlas_lifetime.SETTLE_S
+    assert xatlas_lifetime.release_settled(now=later) == 0         # destroyed once settled

@@ -101,6 +101,8 @@ def atlas(vertices, faces, params: TextureParams = TextureParams()):
     """
     import xatlas
 
+    from .xatlas_lifetime import new_atlas, retire
+
     v = np.ascontiguousarray(vertices, np.float32)
     f = np.ascontiguousarray(faces, np.uint32)
     area = float(np.sum(np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)) / 2)
@@ -109,8 +111,11 @@ def atlas(vertices, faces, params: TextureParams = TextureParams()):
     est = math.sqrt(max(area, 1e-12) * tpu * tpu / 0.7)
     if est > params.max_size:
         tpu *= params.max_size / est
+    at = None
     for _ in range(6):
-        at = xatlas.Atlas()
+        if at is not None:
+            retire(at)
+        at = new_atlas()
         at.add_mesh(v, f)
         po = xatlas.PackOptions()
         po.padding = int(params.padding)
@@ -124,6 +129,8 @@ def atlas(vertices, faces, params: TextureParams = TextureParams()):
             break
         tpu *= 0.95 * params.max_size / max(w, h, 1)
     vmap, ind, uv = at[0]
+    retire(at)
+    del at
     uv_px = np.asarray(uv, np.float64) * np.array([w, h], np.float64)
     return np.asarray(vmap, np.int64), np.asarray(ind, np.int64), uv_px, w, h, float(tpu)
 

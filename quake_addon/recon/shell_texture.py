@@ -324,11 +324,16 @@ def _planar_atlas(vertices, faces, face_part, params: ShellTextureParams) -> Atl
 
 def _xatlas_atlas(vertices, faces, face_part, params: ShellTextureParams) -> Atlas:
     import xatlas
+
+    from .xatlas_lifetime import new_atlas, retire
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
     texel = float(params.texel_m)
+    atlas = None
     for _ in range(64):
-        atlas = xatlas.Atlas()
+        if atlas is not None:
+            retire(atlas)
+        atlas = new_atlas()
         atlas.add_mesh(v.astype(np.float32), f.astype(np.uint32))
         pack = xatlas.PackOptions()
         pack.texels_per_unit = 1.0 / texel
@@ -345,8 +350,11 @@ def _xatlas_atlas(vertices, faces, face_part, params: ShellTextureParams) -> Atl
     if len(idx) != len(f) or not np.allclose(v[vmap[idx]], v[f]):
         raise RuntimeError("xatlas changed the face order")
     _, vchart = atlas.get_mesh_vertex_assignment(0)
+    width, height = int(atlas.width), int(atlas.height)
+    retire(atlas)
+    del atlas
     return Atlas(vertices=v[vmap], faces=idx, uv=np.asarray(uv, np.float64), face_part=np.asarray(face_part, np.int64),
-                 face_chart=np.asarray(vchart, np.int64)[idx[:, 0]], width=int(atlas.width), height=int(atlas.height),
+                 face_chart=np.asarray(vchart, np.int64)[idx[:, 0]], width=width, height=height,
                  texel_m=texel, method="xatlas", charts=[])
 
 
