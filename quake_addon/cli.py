@@ -48,6 +48,38 @@ def _add_motion_args(p: argparse.ArgumentParser, default_window: float | None = 
     p.add_argument("--taper", type=float, default=2.0, help="cosine taper at each end, s (default %(default)s)")
     p.add_argument("--azimuth", type=float, default=0.0,
                    help="compass bearing of the room's +Y axis in degrees (default 0: X=east, Y=north)")
+    add_building_args(p)
+
+
+def add_building_args(p: argparse.ArgumentParser) -> None:
+    """The room's storey (``quake motion``, ``quake rumble``, ``quake build``): see seismic/building.py."""
+    g = p.add_argument_group("the room's storey (default: on the ground)")
+    g.add_argument("--storey", type=int, default=None,
+                   help="the room's storey, 1 = the ground floor .. N = the top floor (needs --storeys)")
+    g.add_argument("--storeys", type=int, default=None, help="storeys N of the building the room is in")
+    g.add_argument("--building", choices=["rc", "steel", "wood"], default="rc",
+                   help="structure: reinforced concrete (5 %% damping), steel (2 %%) or wood (5 %%); "
+                        "default %(default)s")
+    g.add_argument("--period", type=float, default=None,
+                   help="fundamental period T1, s (default: the Japanese code's T = h (0.02 + 0.01 alpha), "
+                        "3.5 m per storey, 3.0 m in wood)")
+    g.add_argument("--damping", type=float, default=None, help="damping ratio, e.g. 0.05 (default by --building)")
+
+
+def building_from_args(args):
+    """(BuildingModel or None, storey) from :func:`add_building_args` options."""
+    from .seismic.building import BuildingModel, check_storey
+    storeys, storey = getattr(args, "storeys", None), getattr(args, "storey", None)
+    if storeys is None:
+        if storey not in (None, 1) or getattr(args, "period", None) is not None or \
+                getattr(args, "damping", None) is not None:
+            raise UsageError("--storey, --period and --damping describe the building the room is in: "
+                             "give its number of storeys with --storeys N")
+        return None, 1
+    model = BuildingModel(storeys=storeys, kind=args.building, period_s=args.period, damping=args.damping)
+    if storey is None:
+        raise UsageError(f"--storeys {storeys}: say which storey the room is on with --storey K (1..{storeys})")
+    return model, check_storey(model, storey)
 
 
 def _load(args):
@@ -59,8 +91,9 @@ def _load(args):
 def _motion_params(args, rate: float = 120.0):
     from .seismic.motion import MotionParameters
     window = None if (args.window is None or args.window == 0) else args.window
+    building, storey = building_from_args(args)
     return MotionParameters(intensity=args.intensity, window_s=window, taper_s=args.taper,
-                            rate_hz=rate, azimuth_deg=args.azimuth)
+                            rate_hz=rate, azimuth_deg=args.azimuth, building=building, storey=storey)
 
 
 def _emit(args, payload: dict, human: str) -> None:
@@ -75,19 +108,25 @@ def _emit(args, payload: dict, human: str) -> None:
 
 def cmd_intensity(args) -> int:
     from .seismic.jma_intensity import class_japanese, compute_intensity, plot_intensity
+    from .seismic.response_spectrum import long_period_ground_motion
     rec = _load(args)
     res = compute_intensity(rec)
+    horizontal = rec.stacked()[:, :2]
+    long_period = long_period_ground_motion(horizontal - horizontal.mean(axis=0), rec.dt)
     payload = res.to_json()          # non-finite values (a silent record) become null in _emit
     payload["record"] = rec.describe()
+    payload["long_period"] = long_period.to_json()
     if args.plot:
-        plot_intensity(rec, res, args.plot)
+        plot_intensity(rec, res, args.plot, long_period=long_period)
         payload["plot"] = str(args.plot)
     pga = ", ".join(f"{k} {v:.1f}" for k, v in res.pga_gal.items())
     jp = class_japanese(res.jma_class)
     cls = res.jma_class + (f" / {jp}" if jp != res.jma_class else "")
     human = (f"{rec.station_code or Path(rec.source_files[0]).name}: JMA intensity {res.intensity:.1f} "
              f"(class {cls}), raw {res.intensity_raw:.3f}\n"
-             f"  a(0.3 s) = {res.a_gal:.2f} gal; PGA (gal): {pga}; duration {res.duration_s:.1f} s"
+             f"  a(0.3 s) = {res.a_gal:.2f} gal; PGA (gal): {pga}; duration {res.duration_s:.1f} s\n"
+             f"  long-period ground motion class {long_period.long_period_class} (長周期地震動階級): Sva "
+             f"{long_period.max_sva_cm_s:.1f} cm/s at {long_period.period_at_max_s:.1f} s; {long_period.words}"
              + (f"\n  plot: {args.plot}" if args.plot else ""))
     _emit(args, payload, human)
     return 0
@@ -101,7 +140,8 @@ def cmd_motion(args) -> int:
     payload = {"motion": str(npz), "sidecar": str(sidecar), **{k: motion.info[k] for k in (
         "scale_factor", "target_intensity", "achieved_intensity", "achieved_intensity_raw", "achieved_class",
         "window_start_s", "window_end_s", "duration_s", "n_frames", "rate_hz", "pga_m_s2", "pgv_m_s", "pgd_m",
-        "end_displacement_m", "end_velocity_m_s")}}
+        "end_displacement_m", "end_velocity_m_s", "storey", "building", "ground_intensity", "floor_intensity",
+        "floor_class")}}
     if args.plot:
         from .report import plot_motion
         plot_motion(motion, args.plot)
@@ -112,6 +152,11 @@ def cmd_motion(args) -> int:
              f"  scale factor {i['scale_factor']:.4g}; achieved intensity {i['achieved_intensity']:.1f} "
              f"(class {i['achieved_class']}, raw {i['achieved_intensity_raw']:.3f})\n"
              f"  PGA {i['pga_m_s2']:.3f} m/s², PGV {i['pgv_m_s']:.3f} m/s, PGD {i['pgd_m']:.3f} m")
+    if i.get("building"):
+        b = i["building"]
+        human += (f"\n  storey {i['storey']} of {b['storeys']} ({b['kind']}, T1 {b['fundamental_period_s']:.2f} s, "
+                  f"damping {b['damping']:.0%}): the floor shakes at intensity {i['floor_intensity']:.1f} "
+                  f"(class {i['floor_class']}), the ground at {i['ground_intensity']:.1f}")
     _emit(args, payload, human)
     return 0
 

@@ -45,6 +45,17 @@ def _closeness(err: dict) -> str:
             f"{len(o.get('fused', []))} fused, {len(o.get('split', []))} split")
 
 
+def _storey_words(quake: dict) -> str:
+    """Where the room was: on the ground, or on a storey of a building with its floor's intensity."""
+    b = quake.get("building")
+    if not b:
+        return (f"The room is on the ground: it shakes with the ground at intensity "
+                f"{quake.get('achieved_intensity')} (class {quake.get('achieved_class')}).")
+    return (f"The room is on storey {quake.get('storey')} of a {b['storeys']}-storey {b['kind']} building "
+            f"(T1 {b['fundamental_period_s']:.2f} s): the ground shakes at intensity {quake.get('achieved_intensity')}, "
+            f"the room's floor at {quake.get('floor_intensity')} (class {quake.get('floor_class')}).")
+
+
 def run_demo(out: Path, intensity="6-", log=print) -> dict:
     from .audio.ground_rumble import RumbleParameters, rumble_from_record
     from .audio.wav import write_wav
@@ -213,6 +224,7 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
                                                                  "lights.png", "pose_tree.png")
                                    if (out / "scene" / "plots" / n).exists()]),
         ("What the earthquake did",
+         f"<p>{_storey_words(exp.get('quake') or {})}</p>"
          f"<p>{exp.get('counts')}; {exp.get('impacts')} impacts, {exp.get('sounds_played')} sounds played; "
          f"rest check before shaking: worst {exp.get('rest_max_displacement_mm', 0):.2f} mm. "
          f"<a href='experience/experience.glb'>experience.glb</a>, <a href='experience/audio.wav'>audio.wav</a>, "

@@ -40,7 +40,10 @@ def plot_motion(motion, png_path) -> None:
     i = motion.info
     fig.suptitle(f"Room motion at {i['rate_hz']:g} Hz: intensity {i['achieved_intensity']:.1f} "
                  f"(class {i['achieved_class']}), scale x{i['scale_factor']:.3g}; "
-                 f"PGD {i['pgd_m']:.3f} m, ends {i['end_displacement_m'] * 1000:.2g} mm from the origin")
+                 f"PGD {i['pgd_m']:.3f} m, ends {i['end_displacement_m'] * 1000:.2g} mm from the origin"
+                 + (f"\nstorey {i['storey']} of {i['building']['storeys']}: the floor at intensity "
+                    f"{i['floor_intensity']:.1f} (class {i['floor_class']}); the ground at {i['achieved_intensity']:.1f}"
+                    if i.get("building") else ""))
     fig.tight_layout()
     _save(fig, png_path)
 

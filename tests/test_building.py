@@ -133,3 +133,45 @@ def test_bad_building_parameters(kw, expect):
 def test_bad_storey():
     with pytest.raises(UsageError, match="--storey must be 1..10"):
         floor_acceleration(BuildingModel(storeys=10), 11, np.zeros((5, 3)), 0.01)
+
+
+def test_quake_motion_on_a_storey_records_building_and_both_intensities(tmp_path, capsys):
+    """The scale factor and target stay the ground's; the floor's intensity follows from the building."""
+    import json
+    from quake_addon.cli import main
+    rec = str(QUAKES / "jma_csv" / "AA06EA01.csv")
+    assert main(["motion", rec, "--intensity", "6-", "--out", str(tmp_path / "g.npz")]) == 0
+    assert main(["motion", rec, "--intensity", "6-", "--storeys", "10", "--storey", "8",
+                 "--out", str(tmp_path / "f.npz")]) == 0
+    out = capsys.readouterr().out
+    assert "storey 8 of 10" in out
+    ground = json.loads((tmp_path / "g.json").read_text())
+    floor = json.loads((tmp_path / "f.json").read_text())
+    assert floor["achieved_intensity"] == ground["achieved_intensity"] == 5.7
+    assert floor["scale_factor"] == pytest.approx(ground["scale_factor"], rel=1e-6)
+    assert floor["storey"] == 8 and floor["building"]["storeys"] == 10 and floor["building"]["kind"] == "rc"
+    assert floor["building"]["fundamental_period_s"] == pytest.approx(0.7)
+    assert floor["floor_intensity"] > floor["ground_intensity"] + 0.3
+    assert ground["floor_intensity"] == ground["ground_intensity"] and ground["building"] is None
+    assert floor["pga_m_s2"] > 1.5 * ground["pga_m_s2"]
+
+
+def test_the_rumble_follows_the_floor():
+    from quake_addon.audio.ground_rumble import rumble_from_record
+    from quake_addon.seismic.motion import MotionParameters
+    rec = load_record([QUAKES / "jma_csv" / "AA06EA01.csv"])
+    _, on_ground = rumble_from_record(rec, MotionParameters(intensity="5-", window_s=40.0))
+    _, up = rumble_from_record(rec, MotionParameters(intensity="5-", window_s=40.0,
+                                                     building=BuildingModel(storeys=10), storey=10))
+    assert up["intensity"] > on_ground["intensity"] + 0.3
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["--storey", "3"], "--storeys N"), (["--storeys", "5"], "--storey K"),
+    (["--storeys", "5", "--storey", "6"], "--storey must be 1..5"), (["--period", "1.0"], "--storeys N"),
+    (["--storeys", "5", "--storey", "2", "--damping", "2"], "--damping")])
+def test_storey_options_are_one_line(tmp_path, capsys, argv, expect):
+    from quake_addon.cli import main
+    code = main(["motion", str(QUAKES / "jma_csv" / "AA06EA01.csv"), *argv, "--out", str(tmp_path / "m.npz")])
+    err = capsys.readouterr().err
+    assert code == 1 and expect in err and err.count("\n") == 1, err

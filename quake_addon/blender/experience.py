@@ -42,6 +42,7 @@ bpy, so ``quake build --help`` is cheap; bpy is imported when building.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import math
@@ -208,7 +209,8 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
                      seed: int = 0, layout: str = "side_by_side", record_format: str | None = None,
                      axes: list[str] | None = None, kiknet_sensor: str = "surface", azimuth_deg: float = 0.0,
                      taper_s: float = 2.0, settle_s: float = 2.0, stability_s: float = 10.0,
-                     lead_in_s: float = 1.0, rebuild: bool = False, progress=print) -> dict:
+                     lead_in_s: float = 1.0, building=None, storey: int = 1, rebuild: bool = False,
+                     progress=print) -> dict:
     """Scene model + earthquake record -> the experience folder (module docstring); returns the summary.
 
     Args:
@@ -227,6 +229,8 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
         rule: "plausible" (:class:`PlausiblePlaybackRule`) or "thesis" (Algorithm 2).
         sounds_dir: collision sound sources (thesis 3.4).
         seed: seed of the playback rule's random choices.
+        building, storey: the room on ``storey`` of ``building`` (a
+            :class:`~quake_addon.seismic.building.BuildingModel`; None: on the ground).
         layout: "side_by_side" or "per_eye" stereo frames.
         rebuild: rebuild even when the folder already holds this build.
         progress: one message per step (None: silent).
@@ -252,7 +256,8 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
                "rule": rule, "sounds_dir": str(Path(sounds_dir).resolve()), "seed": seed,
                "record_format": record_format, "axes": axes, "kiknet_sensor": kiknet_sensor,
                "azimuth_deg": azimuth_deg, "taper_s": taper_s, "settle_s": settle_s, "stability_s": stability_s,
-               "lead_in_s": lead_in_s, "version": 1}
+               "lead_in_s": lead_in_s, "version": 1,
+               "building": dataclasses.asdict(building) if building is not None else None, "storey": storey}
     from .. import __version__
     sounds = Path(sounds_dir)
     fp_options = dict(options, code_version=__version__,
@@ -282,7 +287,8 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
                                 iterations=iterations, posture=posture, eye_height=eye_height, rule=rule,
                                 sounds_dir=Path(sounds_dir), seed=seed, record_format=record_format, axes=axes,
                                 kiknet_sensor=kiknet_sensor, azimuth_deg=azimuth_deg, taper_s=taper_s,
-                                settle_s=settle_s, stability_s=stability_s, lead_in_s=lead_in_s)
+                                settle_s=settle_s, stability_s=stability_s, lead_in_s=lead_in_s,
+                                building=building, storey=storey)
         summary["inputs_sha256"] = fingerprint
         summary["options"] = options
 
@@ -315,7 +321,7 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
 
 def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intensity, duration_s, window_s, fps,
            substeps, iterations, posture, eye_height, rule, sounds_dir: Path, seed, record_format, axes,
-           kiknet_sensor, azimuth_deg, taper_s, settle_s, stability_s, lead_in_s):
+           kiknet_sensor, azimuth_deg, taper_s, settle_s, stability_s, lead_in_s, building=None, storey=1):
     """Steps 1-4 of the module docstring; returns (summary dict, bpy scene)."""
     import bpy
     from ..audio.ground_rumble import rumble_from_record
@@ -339,7 +345,8 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intens
     t = time.perf_counter()
     record = load_record(records, fmt=record_format, axes=axes, kiknet_sensor=kiknet_sensor)
     params = MotionParameters(intensity=intensity, window_s=float(window_s if window_s else duration_s),
-                              taper_s=taper_s, rate_hz=_motion_rate(fps), azimuth_deg=azimuth_deg)
+                              taper_s=taper_s, rate_hz=_motion_rate(fps), azimuth_deg=azimuth_deg,
+                              building=building, storey=storey)
     params.validate()
     motion = make_motion(record, params)
     motion_path = out_dir / FILES["motion"]
@@ -347,7 +354,9 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intens
     shake_s = min(float(duration_s), motion.duration_s)
     say(f"motion: {motion.duration_s:.1f} s at {motion.rate_hz:g} Hz, intensity "
         f"{motion.info.get('achieved_intensity')} (class {motion.info.get('achieved_class')}), "
-        f"scale {motion.info.get('scale_factor'):.4g}")
+        f"scale {motion.info.get('scale_factor'):.4g}"
+        + (f"; storey {storey} of {building.storeys}: the floor at {motion.info.get('floor_intensity')} "
+           f"(class {motion.info.get('floor_class')})" if building is not None else ""))
     wall = {"motion": time.perf_counter() - t}
 
     # 2. build
@@ -410,6 +419,7 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intens
     info = summary["quake"]
     extras = {"quake": {"shake_start_s": shake_start_s, "fps": fps,
                         "achieved_intensity": info.get("achieved_intensity"), "scale_factor": info.get("scale_factor"),
+                        "storey": info.get("storey"), "floor_intensity": info.get("floor_intensity"),
                         "note": "animation time 0 = experience start; the room is an inertial frame "
                                 "(effective gravity g - a_room), so the room does not move"},
               "viewer": {"camera": cam.name, **pose.to_dict(),
@@ -489,6 +499,8 @@ def add_build_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the sound rule's random choices")
     p.add_argument("--rebuild", action="store_true", help="rebuild even if EXPERIENCE holds this build")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    from ..cli import add_building_args
+    add_building_args(p)
     return p
 
 
@@ -502,15 +514,17 @@ def build_parser(prog: str = "quake build") -> argparse.ArgumentParser:
 
 def run_args(args, progress=None) -> dict:
     """Run :func:`build_experience` from parsed arguments; returns the summary."""
+    from ..cli import building_from_args
     axes = [a.strip().upper() for a in args.axes.split(",")] if args.axes else None
+    building, storey = building_from_args(args)
     return build_experience(
         args.scene, args.quake, intensity=args.intensity, duration_s=args.duration,
         window_s=(args.window or None), render=args.render, frames=args.frames, out_dir=args.out, fps=args.fps,
         substeps=args.substeps, iterations=args.iterations, posture=args.posture, eye_height=args.eye_height,
         rule=args.rule, sounds_dir=args.sounds, seed=args.seed, layout=args.layout, record_format=args.fmt,
         axes=axes, kiknet_sensor=args.kiknet_sensor, azimuth_deg=args.azimuth, taper_s=args.taper,
-        settle_s=args.settle, stability_s=args.stability, lead_in_s=args.lead_in, rebuild=args.rebuild,
-        progress=progress)
+        settle_s=args.settle, stability_s=args.stability, lead_in_s=args.lead_in, building=building,
+        storey=storey, rebuild=args.rebuild, progress=progress)
 
 
 def json_payload(summary: dict) -> dict:

@@ -236,7 +236,11 @@ def run_build(scene_folder, motion_npz, out_dir, *, fps: int = 60, substeps: int
              "target_intensity": info.get("target_intensity"), "scale_factor": info.get("scale_factor"),
              "pga_m_s2": float(np.max(np.linalg.norm(accel, axis=1))) if len(accel) else 0.0,
              "motion_rate_hz": motion.rate_hz, "duration_s": len(accel) / fps,
-             "record": info.get("record")}
+             "record": info.get("record"),
+             # the room's storey: 1 and no building = on the ground, shaken with the ground's motion
+             "storey": info.get("storey", 1), "building": info.get("building"),
+             "floor_intensity": info.get("floor_intensity", info.get("achieved_intensity")),
+             "floor_class": info.get("floor_class", info.get("achieved_class"))}
     experience = {"frames": int(len(exp_frames)), "fps": fps, "duration_s": float(times[-1]),
                   "shake_start_s": shake_start_s, "frame_of_time": "frame = 1 + round(t * fps)"}
     extras = {"quake": {"shake_start_s": shake_start_s, "fps": fps,

@@ -209,8 +209,10 @@ def compute_intensity(record: QuakeRecord, **parameters) -> IntensityResult:
     return compute_intensity_array(record.stacked() / GAL, record.dt, **parameters)
 
 
-def plot_intensity(record: QuakeRecord, result: IntensityResult, png_path) -> None:
-    """Three components, the filtered vector sum with the level a, and the intensity, as a PNG."""
+def plot_intensity(record: QuakeRecord, result: IntensityResult, png_path, long_period=None) -> None:
+    """Three components, the filtered vector sum with the level a, and the intensity, as a PNG;
+    with ``long_period`` (:class:`~.response_spectrum.LongPeriodResult`) also the absolute velocity
+    response spectrum with JMA's long-period class bounds."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -218,7 +220,13 @@ def plot_intensity(record: QuakeRecord, result: IntensityResult, png_path) -> No
     from ..atomic import atomic_path
 
     t = record.times
-    fig, axes = plt.subplots(4, 1, figsize=(11, 9), sharex=True)
+    if long_period is None:
+        fig, axes = plt.subplots(4, 1, figsize=(11, 9), sharex=True)
+    else:
+        fig = plt.figure(figsize=(11, 12))
+        grid = fig.add_gridspec(5, 1, height_ratios=[1, 1, 1, 1, 1.3])
+        axes = [fig.add_subplot(grid[0])]
+        axes += [fig.add_subplot(grid[k], sharex=axes[0]) for k in (1, 2, 3)]
     for ax, name, data in zip(axes[:3], ("NS", "EW", "UD"), (record.ns, record.ew, record.ud)):
         ax.plot(t, data / GAL, lw=0.6, color="0.2")
         ax.set_ylabel(f"{name} (gal)")
@@ -232,6 +240,20 @@ def plot_intensity(record: QuakeRecord, result: IntensityResult, png_path) -> No
     ax.set_xlabel("time from record start (s)")
     ax.legend(loc="upper right")
     ax.grid(alpha=0.3)
+    if long_period is not None:
+        from .response_spectrum import CLASS_BOUNDS_CM_S
+        ax = fig.add_subplot(grid[4])
+        ax.plot(long_period.periods_s, long_period.sva_cm_s, "o-", color="tab:purple", ms=3,
+                label="absolute velocity response Sva (5 %, horizontal vector)")
+        for k, bound in enumerate(CLASS_BOUNDS_CM_S, start=1):
+            ax.axhline(bound, color="0.6", lw=0.8, ls="--")
+            ax.text(long_period.periods_s[-1], bound, f" class {k}", va="bottom", ha="right", fontsize=8)
+        ax.set_xlabel("natural period (s)")
+        ax.set_ylabel("Sva (cm/s)")
+        ax.set_title(f"long-period ground motion class {long_period.long_period_class}: max Sva "
+                     f"{long_period.max_sva_cm_s:.1f} cm/s at {long_period.period_at_max_s:.1f} s", fontsize=10)
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
     title = record.station_code or (record.source_files[0] if record.source_files else "record")
     fig.suptitle(f"{title}: JMA instrumental intensity {result.intensity:.1f} "
                  f"(class {result.jma_class}; raw {result.intensity_raw:.3f})")  # DejaVu has no CJK glyphs

@@ -30,6 +30,12 @@ Steps, each with its named parameter (:class:`MotionParameters`):
    the three consistent and makes the room start and end at rest at the origin.
 7. A final linear rescale makes the achieved intensity of the simulation-rate
    acceleration equal the target (the filters above move it by ~0.01).
+
+The room's storey (``building``, ``storey``; :mod:`.building`): after step 4 the ground
+acceleration goes through a shear building and the room moves with the absolute acceleration of
+the floor it stands on.  The target intensity and the scale factor remain the *ground's* (a user
+chooses how strong the earthquake is; the floor's intensity follows from the building), so step 7
+rescales by the ground's achieved intensity; ``info`` reports both intensities.
 """
 from __future__ import annotations
 
@@ -44,6 +50,7 @@ from scipy import signal
 
 from ..atomic import atomic_path, write_json_atomic
 from ..errors import QuakeError, UsageError
+from .building import BuildingModel, check_storey, floor_acceleration
 from .jma_intensity import class_target, compute_intensity_array, normalise_class, round_jma, intensity_class
 from .record import GAL, QuakeRecord
 
@@ -65,6 +72,8 @@ class MotionParameters:
     baseline_highpass_hz: float = 0.05
     baseline_highpass_order: int = 2        # applied forward and backward: effective order 4
     baseline_poly_degree: int = 6
+    building: BuildingModel | None = None   # None: the room is on the ground
+    storey: int = 1                         # the room's storey in ``building`` (1 = ground floor)
 
     def validate(self) -> None:
         if not (MIN_RATE_HZ <= float(self.rate_hz) <= MAX_RATE_HZ):
@@ -79,6 +88,10 @@ class MotionParameters:
             raise UsageError("baseline polynomial degree must be 2..10")
         if not math.isfinite(float(self.azimuth_deg)):
             raise UsageError("--azimuth must be a finite number of degrees")
+        if self.building is not None:
+            check_storey(self.building, self.storey)
+        elif self.storey != 1:
+            raise UsageError("--storey needs the building: give --storeys N (and --building rc|steel|wood)")
 
 
 def parse_intensity(value) -> tuple[float, str]:
@@ -112,7 +125,7 @@ def parse_intensity(value) -> tuple[float, str]:
 class PreparedWindow:
     """The windowed, tapered, scaled record at its own sampling rate, in room axes."""
 
-    acc_xyz: np.ndarray        # (N, 3) m/s^2, X/Y/Z of the room
+    acc_xyz: np.ndarray        # (N, 3) m/s^2, X/Y/Z of the room: the floor's absolute acceleration
     dt: float
     start_s: float             # window start, seconds from the record start
     scale_factor: float
@@ -121,6 +134,12 @@ class PreparedWindow:
     target_description: str | None
     record: QuakeRecord
     params: MotionParameters
+    ground_acc_xyz: np.ndarray | None = None   # (N, 3) the ground's, when the room is up in a building
+    floor_intensity_raw: float | None = None   # JMA intensity of acc_xyz, when in a building
+
+    @property
+    def ground(self) -> np.ndarray:
+        return self.acc_xyz if self.ground_acc_xyz is None else self.ground_acc_xyz
 
 
 def strongest_window(acc: np.ndarray, dt: float, window_s: float | None) -> tuple[int, int]:
@@ -174,9 +193,15 @@ def prepare_window(record: QuakeRecord, params: MotionParameters) -> PreparedWin
         scale = 10.0 ** ((target - own.intensity_raw) / 2.0)
     win = win * scale
     acc_xyz = enu_to_room(win[:, 1], win[:, 0], win[:, 2], params.azimuth_deg)
+    ground, floor_raw = None, None
+    if params.building is not None:
+        ground = acc_xyz
+        acc_xyz = floor_acceleration(params.building, params.storey, ground, record.dt)
+        floor_raw = compute_intensity_array(acc_xyz / GAL, record.dt).intensity_raw
     return PreparedWindow(acc_xyz=acc_xyz, dt=record.dt, start_s=i0 * record.dt, scale_factor=scale,
                           window_intensity_raw=own.intensity_raw, target_intensity=target,
-                          target_description=desc, record=record, params=params)
+                          target_description=desc, record=record, params=params, ground_acc_xyz=ground,
+                          floor_intensity_raw=floor_raw)
 
 
 def resample(acc: np.ndarray, rate_in: float, rate_out: float) -> np.ndarray:
@@ -239,23 +264,36 @@ def make_motion(record: QuakeRecord, params: MotionParameters) -> Motion:
     """The whole chain of the module docstring; ``info`` carries its provenance and figures."""
     prep = prepare_window(record, params)
     rate = float(params.rate_hz)
-    acc = resample(prep.acc_xyz, record.rate, rate)
     dt = 1.0 / rate
-    acc, vel, disp = baseline_correct(acc, dt, params.baseline_highpass_hz,
-                                      int(params.baseline_highpass_order), int(params.baseline_poly_degree))
-    achieved = compute_intensity_array(acc / GAL, dt)
+
+    def simulation_rate(acc_record_rate):
+        acc = resample(acc_record_rate, record.rate, rate)
+        return baseline_correct(acc, dt, params.baseline_highpass_hz, int(params.baseline_highpass_order),
+                                int(params.baseline_poly_degree))
+
+    acc, vel, disp = simulation_rate(prep.acc_xyz)
+    ground_acc = acc if prep.ground_acc_xyz is None else simulation_rate(prep.ground_acc_xyz)[0]
+    achieved = compute_intensity_array(ground_acc / GAL, dt)
     scale = prep.scale_factor
     if prep.target_intensity is not None and math.isfinite(achieved.intensity_raw):
         fix = 10.0 ** ((prep.target_intensity - achieved.intensity_raw) / 2.0)
-        acc, vel, disp = acc * fix, vel * fix, disp * fix
+        acc, vel, disp, ground_acc = acc * fix, vel * fix, disp * fix, ground_acc * fix
         scale *= fix
-        achieved = compute_intensity_array(acc / GAL, dt)
+        achieved = compute_intensity_array(ground_acc / GAL, dt)
+    floor = compute_intensity_array(acc / GAL, dt) if params.building is not None else achieved
     n = acc.shape[0]
     info = {
         "format": MOTION_FORMAT,
         "version": MOTION_VERSION,
         "record": record.describe(),
-        "parameters": {k: v for k, v in asdict(params).items()},
+        "parameters": {k: v for k, v in asdict(params).items() if k != "building"},
+        "building": params.building.describe() if params.building is not None else None,
+        "storey": int(params.storey),
+        "ground_intensity": achieved.intensity,
+        "ground_class": achieved.jma_class,
+        "floor_intensity": floor.intensity,
+        "floor_intensity_raw": floor.intensity_raw,
+        "floor_class": floor.jma_class,
         "axes": {"X": f"east rotated by azimuth {params.azimuth_deg:g} deg", "Y": "room +Y at the azimuth bearing",
                  "Z": "up"},
         "target_intensity": prep.target_intensity,

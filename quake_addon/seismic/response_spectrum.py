@@ -108,9 +108,10 @@ def long_period_class(max_sva_cm_s: float) -> int:
     return int(sum(max_sva_cm_s >= b for b in CLASS_BOUNDS_CM_S))
 
 
-def long_period_ground_motion(acc_ns_ew_gal: np.ndarray, dt: float) -> LongPeriodResult:
-    """JMA's long-period ground-motion class of the two horizontal components (gal, (N, 2))."""
-    periods, sva = absolute_velocity_spectrum(acc_ns_ew_gal, dt)
+def long_period_ground_motion(acc_horizontal_m_s2: np.ndarray, dt: float) -> LongPeriodResult:
+    """JMA's long-period ground-motion class of the two horizontal components (m/s^2, (N, 2))."""
+    periods, sva_m_s = absolute_velocity_spectrum(acc_horizontal_m_s2, dt)
+    sva = sva_m_s * 100.0                                   # cm/s, JMA's unit
     k = int(np.argmax(sva))
     return LongPeriodResult(periods_s=periods, sva_cm_s=sva, max_sva_cm_s=float(sva[k]),
                             period_at_max_s=float(periods[k]), long_period_class=long_period_class(float(sva[k])))
