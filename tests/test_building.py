@@ -175,3 +175,17 @@ def test_storey_options_are_one_line(tmp_path, capsys, argv, expect):
     code = main(["motion", str(QUAKES / "jma_csv" / "AA06EA01.csv"), *argv, "--out", str(tmp_path / "m.npz")])
     err = capsys.readouterr().err
     assert code == 1 and expect in err and err.count("\n") == 1, err
+
+
+def test_quake_build_passes_the_storey_to_the_experience(monkeypatch):
+    from quake_addon.blender import experience
+    seen = {}
+    monkeypatch.setattr(experience, "build_experience", lambda *a, **kw: seen.update(kw) or {})
+    args = experience.build_parser().parse_args(["scene", "--quake", "r.csv", "--out", "x", "--storeys", "12",
+                                                 "--storey", "9", "--building", "steel", "--damping", "0.03"])
+    experience.run_args(args)
+    assert seen["storey"] == 9 and seen["building"].storeys == 12 and seen["building"].kind == "steel"
+    assert seen["building"].zeta == 0.03
+    args = experience.build_parser().parse_args(["scene", "--quake", "r.csv", "--out", "x"])
+    experience.run_args(args)
+    assert seen["building"] is None and seen["storey"] == 1
