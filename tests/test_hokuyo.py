@@ -168,33 +168,45 @@ def _gd_reply(line: bytes, values, timestamp_ms: int) -> bytes:
     return line + b"\n00P\n" + ts + scip_sum(ts) + b"\n" + split_payload(encode_array(np.asarray(values), 3)) + b"\n"
 
 
-class LateDevice(PtyDevice):
+class GDDevice(PtyDevice):
+    """A pty that hands each GD request line (with its tag) to :meth:`on_gd` and ignores the rest."""
+
+    def __init__(self, name: str):
+        super().__init__(name)
+        self.buf = bytearray()
+        self.n = 0                       # GD requests seen
+
+    def on_data(self, data):
+        self.buf += data
+        while b"\n" in self.buf:
+            line, _, rest = bytes(self.buf).partition(b"\n")
+            self.buf = bytearray(rest)
+            if line.startswith(b"GD"):
+                self.n += 1
+                self.on_gd(line)
+
+    def on_gd(self, line: bytes) -> None:
+        raise NotImplementedError
+
+
+class LateDevice(GDDevice):
     """Answers GD requests with the distances [n, n + 1, n + 2] for the n-th request: the first
     reply ``late_s`` late (after the driver gave up on it), every reply sent ``copies`` times."""
 
     def __init__(self, late_s: float = 0.0, copies: int = 1):
         super().__init__("late")
         self.late_s, self.copies = late_s, copies
-        self.buf = bytearray()
-        self.n = 0
         self.timers = []
 
-    def on_data(self, data):
+    def on_gd(self, line):
         import threading
-        self.buf += data
-        while b"\n" in self.buf:
-            line, _, rest = bytes(self.buf).partition(b"\n")
-            self.buf = bytearray(rest)
-            if not line.startswith(b"GD"):
-                continue
-            self.n += 1
-            reply = _gd_reply(line, [100 * self.n, 100 * self.n + 1, 100 * self.n + 2], 1000 * self.n) * self.copies
-            if self.n == 1 and self.late_s > 0:
-                t = threading.Timer(self.late_s, self.send, (reply,))
-                self.timers.append(t)
-                t.start()
-            else:
-                self.send(reply)
+        reply = _gd_reply(line, [100 * self.n, 100 * self.n + 1, 100 * self.n + 2], 1000 * self.n) * self.copies
+        if self.n == 1 and self.late_s > 0:
+            t = threading.Timer(self.late_s, self.send, (reply,))
+            self.timers.append(t)
+            t.start()
+        else:
+            self.send(reply)
 
 
 def test_a_late_reply_is_not_taken_for_the_next_request():
@@ -229,30 +241,21 @@ def test_a_duplicated_reply_is_skipped():
     assert lrf.stale_replies == 2
 
 
-class RepeatingDevice(PtyDevice):
-    """Answers the n-th GD request (its tag echoed) with [100 n, ...] at 1000 n ms, except the
-    requests in ``repeat``, answered with the previous measurement again (same data, same
-    timestamp): a sensor or USB bridge resending its last scan."""
+class RepeatingDevice(GDDevice):
+    """Answers the n-th GD request (its tag echoed) with [100 m, ...] at 1000 m ms for its m-th
+    measurement, except the requests in ``repeat``, answered with the previous measurement again (same
+    data, same timestamp): a sensor or USB bridge resending its last scan."""
 
     def __init__(self, repeat=(2,)):
         super().__init__("repeating")
         self.repeat = set(repeat)
-        self.buf = bytearray()
-        self.n = 0
         self.measured = 0
 
-    def on_data(self, data):
-        self.buf += data
-        while b"\n" in self.buf:
-            line, _, rest = bytes(self.buf).partition(b"\n")
-            self.buf = bytearray(rest)
-            if not line.startswith(b"GD"):
-                continue
-            self.n += 1
-            if self.n not in self.repeat:
-                self.measured += 1
-            m = self.measured
-            self.send(_gd_reply(line, [100 * m, 100 * m + 1, 100 * m + 2], 1000 * m))
+    def on_gd(self, line):
+        if self.n not in self.repeat:
+            self.measured += 1
+        m = self.measured
+        self.send(_gd_reply(line, [100 * m, 100 * m + 1, 100 * m + 2], 1000 * m))
 
 
 def test_a_scan_whose_timestamp_does_not_advance_is_not_taken():

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ... import json_fields
+from ...json_fields import json_type as _type
 from ...atomic import write_json_atomic
 from ...errors import QuakeError
 from ...geometry import distance_to_edges, points_in_polygon, polygon_signed_area
@@ -313,22 +314,6 @@ class RoomSpec:
 # --------------------------------------------------------------------------
 # parsing with field paths
 # --------------------------------------------------------------------------
-def _type(v) -> str:
-    if v is None:
-        return "null"
-    if isinstance(v, bool):
-        return "boolean"
-    if isinstance(v, (int, float)):
-        return "number"
-    if isinstance(v, str):
-        return "string"
-    if isinstance(v, (list, tuple)):
-        return "array"
-    if isinstance(v, dict):
-        return "object"
-    return type(v).__name__
-
-
 class _Parser:
     def __init__(self, source):
         self.source = source
