@@ -5,6 +5,7 @@ not merely consistent with each other.
 """
 from __future__ import annotations
 
+import abc
 import math
 import re
 import time
@@ -168,7 +169,7 @@ def _gd_reply(line: bytes, values, timestamp_ms: int) -> bytes:
     return line + b"\n00P\n" + ts + scip_sum(ts) + b"\n" + split_payload(encode_array(np.asarray(values), 3)) + b"\n"
 
 
-class GDDevice(PtyDevice):
+class GDDevice(PtyDevice, abc.ABC):
     """A pty that hands each GD request line (with its tag) to :meth:`on_gd` and ignores the rest."""
 
     def __init__(self, name: str):
@@ -185,8 +186,9 @@ class GDDevice(PtyDevice):
                 self.n += 1
                 self.on_gd(line)
 
+    @abc.abstractmethod
     def on_gd(self, line: bytes) -> None:
-        raise NotImplementedError
+        """Answer one GD request (``self.n`` counts them, this one included)."""
 
 
 class LateDevice(GDDevice):
@@ -228,14 +230,19 @@ def test_a_late_reply_is_not_taken_for_the_next_request():
     assert lrf.stale_replies == 1
 
 
+def _gd_scans(dev: PtyDevice, count: int) -> tuple[list, HokuyoLRF]:
+    """``count`` GD scans of steps 0..2 from ``dev`` (opened without connect()), and the driver."""
+    lrf = HokuyoLRF(dev.port, timeout_s=0.5)
+    lrf.open()
+    try:
+        return [lrf.get_scan(0, 2, intensity=False) for _ in range(count)], lrf
+    finally:
+        lrf.close()
+
+
 def test_a_duplicated_reply_is_skipped():
     with LateDevice(copies=2) as dev:
-        lrf = HokuyoLRF(dev.port, timeout_s=0.5)
-        lrf.open()
-        try:
-            scans = [lrf.get_scan(0, 2, intensity=False) for _ in range(3)]
-        finally:
-            lrf.close()
+        scans, lrf = _gd_scans(dev, 3)
     assert [s.ranges_mm.tolist()[0] for s in scans] == [100, 200, 300]
     assert [s.timestamp_ms for s in scans] == [1000, 2000, 3000]
     assert lrf.stale_replies == 2
@@ -261,12 +268,7 @@ class RepeatingDevice(GDDevice):
 def test_a_scan_whose_timestamp_does_not_advance_is_not_taken():
     """Issue 11: a repeated measurement (same timestamp) was stored under the next head position."""
     with RepeatingDevice(repeat=(2,)) as dev:
-        lrf = HokuyoLRF(dev.port, timeout_s=0.5)
-        lrf.open()
-        try:
-            scans = [lrf.get_scan(0, 2, intensity=False) for _ in range(2)]
-        finally:
-            lrf.close()
+        scans, lrf = _gd_scans(dev, 2)
     assert [s.timestamp_ms for s in scans] == [1000, 2000]
     assert scans[1].ranges_mm.tolist() == [200, 201, 202]
     assert lrf.stale_replies == 1 and dev.n == 3

@@ -207,9 +207,7 @@ def rumble_from_record(record, motion_params, params: RumbleParameters | None = 
     displacement then starts and ends at rest, and the frequency-domain double
     integration has no step at the window ends to turn into a click.
     """
-    from ..seismic.jma_intensity import compute_intensity_array
     from ..seismic.motion import baseline_correct, cosine_taper, prepare_window
-    from ..seismic.record import GAL
 
     prep = prepare_window(record, motion_params)
     acc, _, _ = baseline_correct(prep.acc_xyz, prep.dt, motion_params.baseline_highpass_hz,
@@ -220,10 +218,9 @@ def rumble_from_record(record, motion_params, params: RumbleParameters | None = 
     ramp = max(1, int(round(max(motion_params.taper_s, 0.5) / prep.dt)))
     acc = acc * cosine_taper(acc.shape[0], ramp)[:, None]
     intensity = prep.target_intensity if prep.target_intensity is not None else prep.window_intensity_raw
-    if prep.floor_intensity_raw is not None:
-        # up in a building the room shakes with its floor: the rumble's level follows the floor's
-        # intensity (the ground's target plus the building's amplification)
-        intensity += prep.floor_intensity_raw - compute_intensity_array(prep.ground / GAL, prep.dt).intensity_raw
+    # up in a building the room shakes with its floor: the rumble's level follows the floor's
+    # intensity (the ground's plus the building's amplification; 0 on the ground)
+    intensity += prep.floor_amplification
     audio, figures = make_rumble(acc, prep.dt, params, intensity)
     figures.update({
         "record": record.describe(),

@@ -135,11 +135,7 @@ class PreparedWindow:
     record: QuakeRecord
     params: MotionParameters
     ground_acc_xyz: np.ndarray | None = None   # (N, 3) the ground's, when the room is up in a building
-    floor_intensity_raw: float | None = None   # JMA intensity of acc_xyz, when in a building
-
-    @property
-    def ground(self) -> np.ndarray:
-        return self.acc_xyz if self.ground_acc_xyz is None else self.ground_acc_xyz
+    floor_amplification: float = 0.0          # the floor's JMA intensity minus the ground's
 
 
 def strongest_window(acc: np.ndarray, dt: float, window_s: float | None) -> tuple[int, int]:
@@ -193,15 +189,17 @@ def prepare_window(record: QuakeRecord, params: MotionParameters) -> PreparedWin
         scale = 10.0 ** ((target - own.intensity_raw) / 2.0)
     win = win * scale
     acc_xyz = enu_to_room(win[:, 1], win[:, 0], win[:, 2], params.azimuth_deg)
-    ground, floor_raw = None, None
+    ground, amplification = None, 0.0
     if params.building is not None:
         ground = acc_xyz
         acc_xyz = floor_acceleration(params.building, params.storey, ground, record.dt)
-        floor_raw = compute_intensity_array(acc_xyz / GAL, record.dt).intensity_raw
+        # the JMA filters are linear: the scaled ground's raw intensity is own + 2 log10(scale)
+        ground_raw = own.intensity_raw + 2.0 * math.log10(scale)
+        amplification = compute_intensity_array(acc_xyz / GAL, record.dt).intensity_raw - ground_raw
     return PreparedWindow(acc_xyz=acc_xyz, dt=record.dt, start_s=i0 * record.dt, scale_factor=scale,
                           window_intensity_raw=own.intensity_raw, target_intensity=target,
                           target_description=desc, record=record, params=params, ground_acc_xyz=ground,
-                          floor_intensity_raw=floor_raw)
+                          floor_amplification=amplification)
 
 
 def resample(acc: np.ndarray, rate_in: float, rate_out: float) -> np.ndarray:
