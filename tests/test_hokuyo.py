@@ -346,6 +346,8 @@ def test_emulator_wire_bytes_follow_the_rules(emu, lrf):
     scan = lrf.get_scan()
     time.sleep(0.05)
     raw = bytes(emu.wire_out)
+    # the emulator logs a reply after sending it: the BM reply can land after the reset above
+    raw = raw[raw.index(b"GE0000108001"):]
     assert re.match(rb"GE0000108001;q\d{6}\n00P\n", raw) and raw.endswith(b"\n\n")   # the tag echoed
     lines = raw.split(b"\n")[:-2]
     ts_line, data = lines[2], lines[3:]
