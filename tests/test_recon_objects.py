@@ -8,6 +8,7 @@ compared with the room's truth through quake_addon.recon.evaluation only.
 """
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ from quake_addon.preprocess.point_cloud import read_point_cloud
 from quake_addon.recon import evaluation
 from quake_addon.recon.patch_extraction import (Patch, PatchParams, deform_room_mesh, euclidean_clusters,
                                                 extract_patches, horizontal_surfaces, room_mesh, scan_patches)
-from quake_addon.recon.stability_linking import centre_of_mass, is_stable, link_patches
+from quake_addon.recon.stability_linking import LinkParams, centre_of_mass, is_stable, link_patches
 
 SCANS = ROOT / "tests" / "data" / "scans"
 TRUTH_NAMES = ("pose_truth", "world_from_base", "cloud_world", "room.json", "labels.npz", "truth/")
@@ -224,6 +225,60 @@ def test_objects_resting_on_a_surface_are_cut_from_it_and_linked_onto_it():
     assert desk_obj.support == "floor" and box_obj.support == desk_obj.id
     assert box_obj.support_height == pytest.approx(0.72, abs=0.01)
     assert is_stable(box_obj.points, [desk_obj], ROOM) and not is_stable(box_obj.points, [], ROOM)
+
+
+def _shelf_with_box(step=0.01):
+    """A 0.9 x 0.4 m open shelf (posts at the corners, boards at 0.10-0.12 and 0.66-0.68) with a
+    0.4 x 0.3 x 0.3 m box on its lower board; the board is seen only right of the box (what a box
+    leaves in view), the box's bottom edge joins the board there."""
+    parts = [_box((x, y, 0.0), (x + 0.03, y + 0.03, 1.2), step, faces=(1, 2, 3, 4))
+             for x in (0.35, 1.22) for y in (1.07, 1.44)]
+    parts.append(_plane("z", 0.12, 0.86, 1.22, 1.07, 1.47, step, (0, 0, 1)))           # lower board, right part
+    parts.append(_plane("y", 1.07, 0.38, 1.22, 0.10, 0.12, step, (0, -1, 0)))          # its front edge
+    parts.append(_box((0.38, 1.07, 0.66), (1.22, 1.47, 0.68), step, faces=(0, 3)))     # upper board
+    shelf = (np.vstack([q for q, _ in parts]), np.vstack([n for _, n in parts]))
+    box = _box((0.45, 1.12, 0.12), (0.85, 1.42, 0.42), step)
+    return shelf, box
+
+
+def test_a_box_in_a_shelf_is_cut_where_the_board_under_it_is_hidden():
+    (shelf, sn), (box, bn) = _shelf_with_box()
+    room, rn = _room_shell()
+    pts, nrm = np.vstack([room, shelf, box]), np.vstack([rn, sn, bn])
+    patches = extract_patches(pts, nrm, None, ROOM, HEIGHT, scan="s0")
+    boxes = [q for q in patches if np.all(q.points[:, 2] > 0.13)]
+    assert len(boxes) == 1                                   # the box on its own ...
+    lo, hi = boxes[0].points.min(axis=0), boxes[0].points.max(axis=0)
+    assert np.allclose(lo[:2], (0.45, 1.12), atol=0.011) and np.allclose(hi, (0.85, 1.42, 0.42), atol=0.011)
+    # ... because the board's outline reaches under it (the box's bottom edge at the board's height)
+    board = [sf for q in patches for sf in q.surfaces if abs(sf.height - 0.12) < 0.01]
+    assert len(board) == 1 and board[0].polygon[:, 0].min() <= 0.46
+    # the shelf stays one piece: its posts pass the boards' heights
+    assert sum(1 for q in patches if q.points[:, 2].min() < 0.05) == 1
+
+
+def test_a_cut_seen_from_one_spot_splits_the_joined_view_of_another():
+    (shelf, sn), (box, bn) = _shelf_with_box()
+    board = shelf[:, 2] <= 0.125
+    a_shelf, a_box = _patch(shelf, sn, "a"), _patch(box[box[:, 2] > 0.15], bn[box[:, 2] > 0.15], "a", 1)
+    a_shelf.surfaces = [s for s in horizontal_surfaces(shelf, sn)[0]]
+    from quake_addon.recon.patch_extraction import Surface
+    a_shelf.surfaces.append(Surface(height=0.12, polygon=np.array([[0.38, 1.07], [1.22, 1.07], [1.22, 1.47],
+                                                                   [0.38, 1.47]]), area_m2=0.3, n_points=100))
+    joined = _patch(np.vstack([shelf, box]), np.vstack([sn, bn]), "b")  # mixed pixels join them in scan b
+    a_box.blind = a_box.points[:, 2] < 0.2                              # at the lower edge of scan a's view
+    assert board.any()
+    on = link_patches([a_shelf, a_box, joined], ROOM, HEIGHT)
+    off = link_patches([a_shelf, a_box, joined], ROOM, HEIGHT,
+                       dataclasses.replace(LinkParams.for_patches(PatchParams()), view_split=False))
+    assert len(off.objects) == 1                             # the joined view swallows the box
+    assert len(on.objects) == 2 and on.metrics["view_splits"] == 1
+    shelf_obj, box_obj = sorted(on.objects, key=lambda o: -len(o.points))
+    assert box_obj.support == shelf_obj.id and box_obj.support_height == pytest.approx(0.12, abs=0.025)
+    w = box_obj.points
+    assert np.all(w[:, 2] > 0.13) and np.all(w[:, 0] > 0.42) and np.all(w[:, 0] < 0.88)
+    assert sorted(k[0] for k in box_obj.patches) == ["a", "b"]
+    assert sum(box_obj.patch_points) == len(box_obj.points)
 
 
 def test_desk_top_seen_alone_links_with_legs_seen_from_elsewhere():

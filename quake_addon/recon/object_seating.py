@@ -21,11 +21,17 @@ object's own space (poses are a yaw and a translation, so "down" is −Z there t
   supported object's footprint, its top at the support height: the supporter's surface there was
   hidden by the very object standing on it, so its mesh and convex parts may have a hole exactly
   where they must hold it.
+- :func:`carve_support`: the supporter's box parts give way to what stands on it inside them.  A
+  box on a shelf's lowest board lies inside the box of the shelf's patch (the thesis' per-patch
+  AABBs fill a shelf's open levels), so the two would start interpenetrating and be thrown apart;
+  each box part that overlaps the supported object's collider box, grown by ``clearance_m`` in
+  plan and above it, from the support height up, is replaced by the up to six boxes of the part
+  around that hole.
 
 Parameters (:class:`SeatingParams`): ``max_gap_m`` = 0.10, ``band_m`` = 0.05, ``flat_m`` = 0.005,
 ``foot_band_m`` = 0.25,
 ``thickness_m`` = 0.02,
-``margin_m`` = 0.01 (the support box grows beyond the footprint by this much).
+``margin_m`` = 0.01 (the support box grows beyond the footprint by this much), ``clearance_m`` = 0.01.
 """
 from __future__ import annotations
 
@@ -36,7 +42,7 @@ import numpy as np
 from ..geometry import quat_to_matrix
 from ..scene_model import BoxCollider
 
-__all__ = ["SeatingParams", "seat_on_support", "add_foot", "support_top", "add_support_surface"]
+__all__ = ["SeatingParams", "seat_on_support", "add_foot", "support_top", "add_support_surface", "carve_support"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +53,7 @@ class SeatingParams:
     foot_band_m: float = 0.25
     thickness_m: float = 0.02
     margin_m: float = 0.01
+    clearance_m: float = 0.01
 
 
 def _lowest(parts) -> float:
@@ -136,10 +143,12 @@ def add_foot(model, support_height: float, params: SeatingParams = SeatingParams
     return box
 
 
-def support_top(supporter, footprint_room: np.ndarray, bottom: float, reach_m: float = 0.05) -> float | None:
+def support_top(supporter, footprint_room: np.ndarray, bottom: float, reach_m: float = 0.05,
+                below_m: float = 0.10) -> float | None:
     """Height (room frame) of the supporter's collider top under a footprint: the highest top of
     its parts that overlap the footprint's box and end no more than ``reach_m`` above ``bottom``
-    (the supported object's lowest point); None when no part is under it."""
+    (the supported object's lowest point) and no more than ``below_m`` below it (a shelf's lower
+    board under a box on a higher one is not what holds it); None when no part is there."""
     R = quat_to_matrix(supporter.pose.rotation)
     t = np.asarray(supporter.pose.location, dtype=np.float64)
     lo, hi = footprint_room.min(axis=0), footprint_room.max(axis=0)
@@ -150,7 +159,7 @@ def support_top(supporter, footprint_room: np.ndarray, bottom: float, reach_m: f
         if np.any(phi < lo) or np.any(plo > hi):
             continue
         top = float(pts[:, 2].max())
-        if top <= bottom + reach_m and (best is None or top > best):
+        if bottom - below_m <= top <= bottom + reach_m and (best is None or top > best):
             best = top
     return best
 
@@ -169,3 +178,59 @@ def add_support_surface(supporter, footprint_room: np.ndarray, support_height: f
                       size=(float(hi[0] - lo[0]), float(hi[1] - lo[1]), params.thickness_m))
     supporter.colliders = {k: list(v) + [box] for k, v in supporter.colliders.items()}
     return box
+
+
+def _box_minus(lo: np.ndarray, hi: np.ndarray, hlo: np.ndarray, hhi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The axis-aligned box [lo, hi] without [hlo, hhi], as at most six disjoint boxes."""
+    if np.any(hhi <= lo) or np.any(hlo >= hi):
+        return [(lo, hi)]
+    out = []
+    lo, hi = lo.copy(), hi.copy()
+    for axis in (2, 0, 1):                      # slabs below / above, then left / right, front / back
+        if hlo[axis] > lo[axis]:
+            b = hi.copy()
+            b[axis] = hlo[axis]
+            out.append((lo.copy(), b))
+            lo[axis] = hlo[axis]
+        if hhi[axis] < hi[axis]:
+            a = lo.copy()
+            a[axis] = hhi[axis]
+            out.append((a, hi.copy()))
+            hi[axis] = hhi[axis]
+    return [(a, b) for a, b in out if np.all(b - a > 1e-4)]
+
+
+def carve_support(supporter, supported, support_height: float, params: SeatingParams = SeatingParams()) -> int:
+    """Remove from the supporter's box parts the room its supported object takes (module
+    docstring), in place, in every collider set.  Returns the number of parts replaced."""
+    Rs, ts = quat_to_matrix(supporter.pose.rotation), np.asarray(supporter.pose.location, dtype=np.float64)
+    Ro, to = quat_to_matrix(supported.pose.rotation), np.asarray(supported.pose.location, dtype=np.float64)
+    corners = []
+    for c in supported.colliders[supported.collider_method]:
+        pts = np.asarray(c.corners() if isinstance(c, BoxCollider) else c.points, dtype=np.float64)
+        corners.append(pts @ Ro.T + to)
+    if not corners:
+        return 0
+    local = (np.vstack(corners) - ts) @ Rs                               # room -> supporter space
+    g = params.clearance_m
+    hlo, hhi = local.min(axis=0) - (g, g, 0.0), local.max(axis=0) + g
+    hlo[2] = float(support_height) - float(ts[2])
+    replaced = 0
+    new_sets = {}
+    for name, parts in supporter.colliders.items():
+        out = []
+        for c in parts:
+            if not isinstance(c, BoxCollider) or not np.allclose(np.abs(c.rotation), (1.0, 0.0, 0.0, 0.0), atol=1e-9):
+                out.append(c)
+                continue
+            ctr, half = np.asarray(c.center, dtype=np.float64), np.asarray(c.size, dtype=np.float64) / 2
+            pieces = _box_minus(ctr - half, ctr + half, hlo, hhi)
+            if len(pieces) == 1 and np.allclose(pieces[0][0], ctr - half) and np.allclose(pieces[0][1], ctr + half):
+                out.append(c)
+                continue
+            replaced += 1
+            out.extend(BoxCollider(center=tuple(float(v) for v in (a + b) / 2), size=tuple(float(v) for v in b - a))
+                       for a, b in pieces)
+        new_sets[name] = out
+    supporter.colliders = new_sets
+    return replaced

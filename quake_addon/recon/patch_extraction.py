@@ -60,11 +60,20 @@ Beyond the thesis (``PatchParams.thesis()`` switches all of it off):
   connected components, at ``surface_tolerance_m`` (wider than ``tolerance_m``: a desk top seen at
   a grazing angle is sparse), of points whose normal is within ``surface_normal_cos`` of
   vertical, flat to ``surface_max_dz_m`` and at least ``surface_min_area_m2`` big) are found among
-  the inside points; a point higher than ``rest_gap_m`` above a surface and at least
-  ``rest_margin_m`` inside its outline (its 2-D convex hull) *rests on* it, and the clustering
-  graph loses its edges to points at or below that height.  What stands on a desk top, a shelf
-  board or a box is thereby its own patch, while parts of the same piece that rise at a surface's
-  edge (a shelf's side panels, a chair's backrest) stay joined.  The surfaces are kept with the
+  the inside points.  What stands on a surface hides it, so a surface's outline is the 2-D convex
+  hull of its seen points and of what its piece of furniture has at its height
+  (:func:`_extend_surfaces`: points of its connected component within ``surface_slab_m`` of its
+  height and ``surface_grow_m`` of the seen outline that do not pass that height — the bottom edge
+  of a box on a board, the board's front edge, not the shelf's posts); pieces of one surface at
+  one height in one component (a board seen left and right of a box) are one surface.  A point
+  higher than ``rest_gap_m`` above a surface (above the surface's own noise) and at least
+  ``rest_margin_m`` inside its outline *rests on* it, and so does one up to ``rest_rim_m`` outside
+  that line that does not pass the surface's height (:func:`_passes_through`: nothing of its own
+  component from ``rest_pass_below_m`` to ``rest_pass_depth_m`` below the surface within
+  ``rest_pass_xy_m`` in plan); the clustering graph loses the edges from resting points to points
+  at or below that height.  What stands on a desk top, a shelf board or a box is thereby its own
+  patch, while parts of the same piece that rise at a surface's edge and reach below it (a
+  shelf's posts, a chair's backrest on its back legs) stay joined.  The surfaces are kept with the
   patch holding most of their points (``Patch.surfaces``): stability reasoning (3.3.6) uses them
   as support surfaces.
 - ``min_view_cos`` (0: off): inside points whose normal is more than arccos(min_view_cos) from
@@ -76,7 +85,9 @@ Parameters (:class:`PatchParams`): ``edge_m`` = 0.25, ``iterations`` = 30, ``ste
 ``fit_sample_m`` = 0.05, ``boundary_m`` = 0.15, ``wall_boundary_m`` = 0.05, ``floor_boundary_m`` =
 0.03, ``min_view_cos`` = 0.0, ``tolerance_m`` = 0.02, ``min_points`` = 100, ``separate_resting`` =
 True, ``surface_normal_cos`` = 0.94, ``surface_tolerance_m`` = 0.05, ``surface_max_dz_m`` = 0.02,
-``surface_min_area_m2`` = 0.01, ``rest_gap_m`` = 0.01, ``rest_margin_m`` = 0.02.
+``surface_min_area_m2`` = 0.01, ``rest_gap_m`` = 0.03, ``rest_margin_m`` = 0.01, ``surface_slab_m`` =
+0.01, ``surface_grow_m`` = 0.5, ``rest_rim_m`` = 0.03, ``rest_pass_below_m`` = 0.04,
+``rest_pass_depth_m`` = 0.15, ``rest_pass_xy_m`` = 0.02.
 """
 from __future__ import annotations
 
@@ -122,8 +133,14 @@ class PatchParams:
     surface_tolerance_m: float = 0.05
     surface_max_dz_m: float = 0.02
     surface_min_area_m2: float = 0.01
-    rest_gap_m: float = 0.01
-    rest_margin_m: float = 0.02
+    rest_gap_m: float = 0.03
+    rest_margin_m: float = 0.01
+    surface_slab_m: float = 0.01
+    surface_grow_m: float = 0.5
+    rest_rim_m: float = 0.03
+    rest_pass_below_m: float = 0.04
+    rest_pass_depth_m: float = 0.15
+    rest_pass_xy_m: float = 0.02
     blind_margin_deg: float = 1.0
     range_tolerance: float = 2.0
     range_min_cos: float = 1.0
@@ -590,32 +607,127 @@ def horizontal_surfaces(points, normals, params: PatchParams = PatchParams()) ->
     return out, members
 
 
-def _resting_cut(points: np.ndarray, surfaces: list[Surface], params: PatchParams):
+def _passes_through(points: np.ndarray, idx: np.ndarray, height: float, comp: np.ndarray,
+                    params: PatchParams) -> np.ndarray:
+    """Which of the points ``idx`` near a surface's height belong to something that passes that
+    height (a shelf's post, a chair's back leg and backrest, a box's side below its lid): points of
+    their own component (``comp``) from ``rest_pass_below_m`` to ``rest_pass_depth_m`` below the
+    surface lie within ``rest_pass_xy_m`` of them in plan.  A box standing on a board, at its
+    edge, has only the board under it."""
+    from scipy.spatial import cKDTree
+    z = points[:, 2]
+    below = np.flatnonzero((z < height - params.rest_pass_below_m) & (z >= height - params.rest_pass_depth_m))
+    out = np.zeros(len(idx), dtype=bool)
+    if len(below) == 0 or len(idx) == 0:
+        return out
+    tree = cKDTree(points[below, :2])
+    for k, nb in enumerate(tree.query_ball_point(points[idx, :2], params.rest_pass_xy_m)):
+        out[k] = bool(nb) and bool(np.any(comp[below[nb]] == comp[idx[k]]))
+    return out
+
+
+def _extend_surfaces(points: np.ndarray, surfaces: list[Surface], members: list[np.ndarray], comp: np.ndarray,
+                     params: PatchParams) -> tuple[list[Surface], list[np.ndarray]]:
+    """Outline each surface by what its piece of furniture has at its height, then join the pieces
+    of one surface.
+
+    What stands on a surface hides it: a box on a shelf board leaves only a strip of the board
+    beside it in view, and the seen outline does not reach under the box.  The outline is
+    therefore the hull of the seen surface and of every point of its connected component
+    (``comp``: labels of the clustering graph before the cut) within ``surface_slab_m`` of its
+    height and ``surface_grow_m`` of its seen outline that joins it within that slab: the board's
+    edges, the posts at its corners and the bottom of the box standing on it.  Then pieces at the same height (within
+    ``surface_max_dz_m``) of one component, a board seen left and right of the box, become one
+    surface outlined by the hull of all of them."""
+    if not surfaces:
+        return surfaces, members
+    z = points[:, 2]
+    owner = [int(np.bincount(comp[m]).argmax()) for m in members]
+    extended = []
+    for s, c, m in zip(surfaces, owner, members):
+        slab = np.flatnonzero((comp == c) & (np.abs(z - s.height) <= params.surface_slab_m))
+        if params.surface_grow_m > 0 and len(slab):
+            xy = points[slab, :2]
+            lo, hi = s.polygon.min(axis=0) - params.surface_grow_m, s.polygon.max(axis=0) + params.surface_grow_m
+            slab = slab[np.all((xy >= lo) & (xy <= hi), axis=1)]
+            slab = slab[signed_distance_to_polygon(points[slab, :2], s.polygon) <= params.surface_grow_m]
+            # not what passes the surface's height (a post beside a box top, the box's own sides)
+            slab = slab[~_passes_through(points, slab, s.height, comp, params)]
+        else:
+            slab = slab[:0]
+        grid = np.unique(np.round(points[slab, :2] / 0.005), axis=0) * 0.005
+        hull = convex_hull_2d(np.concatenate([s.polygon, grid])) if len(grid) else s.polygon
+        extended.append(dataclasses.replace(s, polygon=hull))
+    order = sorted(range(len(surfaces)), key=lambda k: (owner[k], surfaces[k].height, k))
+    groups: list[list[int]] = []
+    for k in order:
+        g = groups[-1] if groups else None
+        if g is not None and owner[g[0]] == owner[k] and \
+                surfaces[k].height - surfaces[g[0]].height <= params.surface_max_dz_m:
+            g.append(k)
+        else:
+            groups.append([k])
+    out, out_members = [], []
+    for g in sorted(groups, key=min):
+        if len(g) == 1:
+            out.append(extended[g[0]])
+            out_members.append(members[g[0]])
+            continue
+        idx = np.sort(np.concatenate([members[k] for k in g]))
+        hull = convex_hull_2d(np.unique(np.concatenate([extended[k].polygon for k in g]), axis=0))
+        out.append(Surface(height=float(np.median(z[idx])), polygon=hull,
+                           area_m2=float(sum(surfaces[k].area_m2 for k in g)), n_points=int(len(idx))))
+        out_members.append(idx)
+    return out, out_members
+
+
+class _RestingCut:
     """``keep_pairs`` for :func:`euclidean_clusters`: drop the edges between a point resting on a
     surface (higher than ``rest_gap_m`` above it, ``rest_margin_m`` inside its outline) and a point
-    at or below that height."""
-    z = points[:, 2]
-    masks = []
-    for s in surfaces:
-        cut_z = s.height + params.rest_gap_m
-        cand = np.flatnonzero(z > cut_z)
-        lo, hi = s.polygon.min(axis=0), s.polygon.max(axis=0)
-        xy = points[cand, :2]
-        box = np.all((xy > lo) & (xy < hi), axis=1)
-        cand = cand[box]
-        above = np.zeros(len(points), dtype=bool)
-        if len(cand):
-            above[cand[signed_distance_to_polygon(points[cand, :2], s.polygon) < -params.rest_margin_m]] = True
-        if np.any(above):
-            masks.append((above, z <= cut_z))
+    at or below that height.
 
-    def keep(pairs):
+    The first call must get the whole clustering graph: its components join the pieces of one
+    surface (:func:`_extend_surfaces`) before the cut is made; ``surfaces`` / ``members`` are the
+    joined ones from then on.  Later calls (on parts of the graph) apply the same cut."""
+
+    def __init__(self, points: np.ndarray, surfaces: list[Surface], members: list[np.ndarray], params: PatchParams):
+        self.points, self.surfaces, self.members, self.params = points, surfaces, members, params
+        self.masks: list | None = None
+
+    def _prepare(self, pairs: np.ndarray) -> None:
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+        n = len(self.points)
+        g = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+        comp = connected_components(g, directed=True, connection="weak")[1]
+        self.surfaces, self.members = _extend_surfaces(self.points, self.surfaces, self.members, comp, self.params)
+        z = self.points[:, 2]
+        self.masks = []
+        for s in self.surfaces:
+            cut_z = s.height + self.params.rest_gap_m
+            cand = np.flatnonzero(z > cut_z)
+            rim = self.params.rest_rim_m
+            lo, hi = s.polygon.min(axis=0) - rim, s.polygon.max(axis=0) + rim
+            xy = self.points[cand, :2]
+            cand = cand[np.all((xy > lo) & (xy < hi), axis=1)]
+            above = np.zeros(n, dtype=bool)
+            if len(cand):
+                d = signed_distance_to_polygon(self.points[cand, :2], s.polygon)
+                above[cand[d < -self.params.rest_margin_m]] = True
+                edge = cand[(d >= -self.params.rest_margin_m) & (d < rim)]
+                if len(edge):
+                    above[edge[~_passes_through(self.points, edge, s.height, comp, self.params)]] = True
+            if np.any(above):
+                self.masks.append((above, z <= cut_z))
+
+    def __call__(self, pairs: np.ndarray) -> np.ndarray:
+        if self.masks is None:
+            self._prepare(pairs)
         ok = np.ones(len(pairs), dtype=bool)
         i, j = pairs[:, 0], pairs[:, 1]
-        for above, low in masks:
+        for above, low in self.masks:
             ok &= ~((above[i] & low[j]) | (above[j] & low[i]))
         return ok
-    return keep if masks else None
 
 
 def _valleys(coord: np.ndarray, params: PatchParams) -> list[tuple[float, float]]:
@@ -710,7 +822,7 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
     ip, inrm = pts[idx], nrm[idx]
     t2 = time.perf_counter()
     surfaces, members = horizontal_surfaces(ip, inrm, params) if params.separate_resting else ([], [])
-    cut = _resting_cut(ip, surfaces, params) if surfaces else None
+    cut = _RestingCut(ip, surfaces, members, params) if surfaces else None
     radii = weights = None
     centre = sensor if sensor is not None else origin
     step = 0.0
@@ -736,6 +848,8 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
                                       radii=None if radii is None else radii[sel], normals=inrm[sel],
                                       normal_cos=params.range_normal_cos, coplanar=params.range_coplanar)
         lab = _split_at_valleys(ip, lab, params, recluster)
+    if cut is not None:
+        surfaces, members = cut.surfaces, cut.members
     patches = []
     for k in range(int(lab.max()) + 1 if len(lab) else 0):
         sel = np.flatnonzero(lab == k)

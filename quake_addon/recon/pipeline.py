@@ -56,7 +56,8 @@ from .inputs import ReconError, ScanInput, load_scan_inputs
 from .room_frame import FrameParams, RoomFrame, extract_room_frame, merge_scans
 from .scan_alignment import AlignmentParams, AlignmentResult, align_scans
 from .object_collider import ObjectParams, make_object_model, write_object
-from .object_seating import SeatingParams, add_foot, add_support_surface, seat_on_support, support_top
+from .object_seating import (SeatingParams, add_foot, add_support_surface, carve_support, seat_on_support,
+                             support_top)
 from .patch_extraction import PatchParams, scan_patches
 from .shell_texture import ShellTextureParams, plot_shell, texture_shell, write_texture_png
 from .stability_linking import LinkParams, link_patches
@@ -64,7 +65,7 @@ from .stability_linking import LinkParams, link_patches
 __all__ = ["RECON_VERSION", "STAGES", "ReconParams", "reconstruct", "stderr_progress"]
 
 #: Bump when a stage's output changes for the same inputs: cached stages are then redone.
-RECON_VERSION = 2
+RECON_VERSION = 3
 TOOL = "quake reconstruct"
 CACHE = "recon"
 PLOTS = "plots"
@@ -220,11 +221,10 @@ def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: 
     staging = out / folder
     shutil.rmtree(staging, ignore_errors=True)
     t2 = time.perf_counter()
-    sizes = {p.key: len(p.points) for p in patches}
 
     def model_of(obj):
         # an object's points are its patches' points, one after the other: index ranges per patch
-        bounds = np.cumsum([0] + [sizes[pk] for pk in obj.patches])
+        bounds = np.cumsum([0] + list(obj.patch_points))
         per_patch = [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
         return make_object_model(obj.points, obj.normals, obj.colours, per_patch, params.objects)
 
@@ -245,11 +245,15 @@ def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: 
         height = 0.0
         if obj.support != "floor" and obj.support in models:
             footprint = convex_hull_2d(obj.points[:, :2])
-            top = support_top(models[obj.support], footprint, float(obj.points[:, 2].min()))
+            top = support_top(models[obj.support], footprint, float(obj.points[:, 2].min()),
+                              below_m=params.seating.max_gap_m)
             height = obj.support_height if top is None else top
             add_support_surface(models[obj.support], footprint, height, params.seating)
         seating[obj.id] = seat_on_support(models[obj.id], height, params.seating)
         add_foot(models[obj.id], height, params.seating)
+        if obj.support != "floor" and obj.support in models:
+            seating[obj.id]["carved_parts"] = carve_support(models[obj.support], models[obj.id], height,
+                                                            params.seating)
     written = []
     for k, obj in enumerate(link.objects):
         model = models[obj.id]

@@ -62,6 +62,20 @@ heuristic: a patch whose top is within ``ceiling_band_m`` of the ceiling is near
 action involving a near-ceiling cluster with MinDistance above ``max_link_m`` is rejected
 (mis-estimated ceiling remnants are not glued onto furniture; unstable, they are dropped).
 
+**Blind support** (``blind_support``): points at the lower edge of their scan's field of view
+(:func:`~.patch_extraction.blind_edge`) count as floor contacts: below them that scan saw nothing,
+so the object's foot may be there.  Not for a patch that rests on another patch's support surface
+(contacts of (b)): a box on a shelf's lower board, seen at the edge of a scanner's view, stands on
+the board, not on an unseen floor.
+
+**View splits** (``view_split``, beyond the thesis, :func:`split_by_views`, before linking): a
+resting view — a patch of one scan that rests on a support surface of another patch of the same
+scan, so patch extraction cut it there — splits the patches of other scans that still hold the
+same object joined to its support (a box in a shelf seen where mixed pixels join its bottom edge
+to the board): their points inside the resting view's box (grown by ``view_split_grow_m``, from
+its bottom up) become a patch of their own when they cover ``view_split_cover`` of its voxels.
+Without it, one joined view makes fusion swallow the box into the shelf.
+
 **Fusion** (beyond the thesis): Algorithm 1 never joins two stable clusters, yet one object seen
 from several spots usually gives a stable cluster per spot (a desk with its legs from each side),
 and linking alone reports each.  Two stable clusters S (the smaller, by voxels) and L are fused,
@@ -102,7 +116,9 @@ Parameters (:class:`LinkParams`): ``voxel_m`` = 0.02, ``floor_gap_m`` = 0.03 (mu
 ``ceiling_band_m`` = 0.4,
 ``max_link_m`` = 0.05, ``fuse_max_gap_m`` = 0.03, ``fuse_near_m`` = 0.03, ``fuse_near`` = 0.3,
 ``fuse_footprint`` = 0.6, ``fuse_view`` = 0.8, ``fuse_cover`` = 0.8, ``cover_cell_m`` = 0.05,
-``surface_same_dz_m`` = 0.02, ``fuse`` = True.  :meth:`LinkParams.thesis` is Algorithm 1 as printed.
+``surface_same_dz_m`` = 0.02, ``fuse`` = True, ``blind_support`` = True, ``fuse_hidden`` = 0.8,
+``view_split`` = True, ``view_split_grow_m`` = 0.02, ``view_split_cover`` = 0.5, ``view_split_min_points``
+= 50.  :meth:`LinkParams.thesis` is Algorithm 1 as printed.
 """
 from __future__ import annotations
 
@@ -118,7 +134,7 @@ from .object_mesh import footprint_rectangle
 from .patch_extraction import Patch, Surface
 
 __all__ = ["LinkParams", "LinkedObject", "LinkResult", "centre_of_mass", "support_polygon", "is_stable",
-           "link_patches"]
+           "split_by_views", "link_patches"]
 
 _BIAS = 1 << 20
 
@@ -161,6 +177,10 @@ class LinkParams:
     fuse: bool = True
     blind_support: bool = True
     fuse_hidden: float = 0.8
+    view_split: bool = True
+    view_split_grow_m: float = 0.02
+    view_split_cover: float = 0.5
+    view_split_min_points: int = 50
 
     @classmethod
     def thesis(cls, floor_gap_m: float = 0.15) -> "LinkParams":
@@ -168,7 +188,7 @@ class LinkParams:
         only, exact centre-of-mass test, no sheets rule, no held parts, no fusion), for
         comparison; ``floor_gap_m``: patch extraction's floor distance (the thesis' 15 cm)."""
         return cls(floor_gap_m=floor_gap_m, com_tolerance_m=0.0, wall_contact_m=-1.0, min_width_m=0.0,
-                   edge_support=False, held_parts=False, fuse=False)
+                   edge_support=False, held_parts=False, fuse=False, view_split=False)
 
     @classmethod
     def for_patches(cls, patch_params, **changes) -> "LinkParams":
@@ -199,6 +219,7 @@ class LinkedObject:
     centre_of_mass: np.ndarray
     support_polygon: np.ndarray
     surfaces: list[Surface]
+    patch_points: list[int] = dataclasses.field(default_factory=list)   # points of each of ``patches``
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self.points.min(axis=0), self.points.max(axis=0)
@@ -439,8 +460,6 @@ class _Linker:
             self.lo[i], self.hi[i] = pts.min(axis=0), pts.max(axis=0)
             keys = np.unique(_keys(pts, params.voxel_m))
             floor = _floor_contacts(pts, params)
-            if params.blind_support and getattr(pa, "blind", None) is not None and np.any(pa.blind):
-                floor = np.vstack([floor, pts[np.asarray(pa.blind, dtype=bool), :2]])
             self.clusters[i] = _Cluster(i, [i], keys, _centres(keys, params.voxel_m).mean(axis=0), _hull(floor),
                                         len(floor), _hull(_wall_contacts(rep, self.polygon, params)), _hull(rep[:, :2]),
                                         bool(self.hi[i, 2] >= self.height - params.ceiling_band_m))
@@ -467,6 +486,14 @@ class _Linker:
                         self.contacts[p][q] = (_hull(np.vstack([prev[0], c])), prev[1] + len(c),
                                                s.height if len(c) > prev[1] else prev[2], "surface")
                     self.rests_on_me[q].add(int(p))
+        # the lower edge of a scan's view holds what it meets like the floor, unless the patch rests
+        # on a surface another patch saw (a box on a shelf board seen at the edge of the view)
+        for i, pa in enumerate(self.patches if params.blind_support else ()):
+            if getattr(pa, "blind", None) is None or not np.any(pa.blind) or self.contacts[i]:
+                continue
+            C = self.clusters[i]
+            floor = np.vstack([C.floor_hull, np.asarray(pa.points, dtype=np.float64)[np.asarray(pa.blind, dtype=bool), :2]])
+            C.floor_hull, C.n_floor = _hull(floor), C.n_floor + int(np.count_nonzero(pa.blind))
         # edge contacts: p stands at the height of q's top points (q's support surface not seen)
         self.tops = [_top_points(r, params) for r in self.rep]
         reach = params.edge_reach_m
@@ -878,6 +905,78 @@ class _Linker:
         return done
 
 
+def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) -> list[Patch]:
+    """Spread the resting cuts of one scan to the others (beyond the thesis; module docstring).
+
+    A *resting view* Q is a patch that rests on a support surface of another patch of its own
+    scan (contacts as in (b)): patch extraction cut it from what it stands on there.  Another
+    scan's patch P that holds the same object still joined to its support (mixed pixels at the
+    edge where a box meets a shelf board, the board's strip beside the box unseen) is split: its
+    points inside Q's bounding box, grown by ``view_split_grow_m`` in plan and at the top, from
+    Q's bottom up, become a patch of their own when they cover at least ``view_split_cover`` of
+    Q's voxels (within ``fuse_near_m``) and both parts keep ``view_split_min_points`` points.  The
+    new part is numbered after the scan's last patch; the surfaces go with the part holding their
+    centre.  Returns the patches (the input when nothing splits)."""
+    from scipy.spatial import cKDTree
+    out = list(patches)
+    if not params.view_split or len(out) < 2:
+        return out
+    by_scan: dict[str, list[Patch]] = {}
+    for pa in out:
+        by_scan.setdefault(pa.scan, []).append(pa)
+    resting = []
+    for Q in out:
+        qp = np.asarray(Q.points, dtype=np.float64)
+        qlo, qhi = qp.min(axis=0), qp.max(axis=0)
+        for R in by_scan[Q.scan]:
+            if R is Q:
+                continue
+            if any(s.height - params.surface_below_m <= qlo[2] <= s.height + params.surface_above_m and
+                   np.all(s.polygon.min(axis=0) <= qhi[:2]) and np.all(s.polygon.max(axis=0) >= qlo[:2]) and
+                   len(_surface_contacts(qp, s, params)) >= params.min_contact_points for s in R.surfaces):
+                resting.append(Q)
+                break
+    next_index = {scan: max(pa.index for pa in ps) + 1 for scan, ps in by_scan.items()}
+    g = params.view_split_grow_m
+    for Q in resting:
+        qp = np.asarray(Q.points, dtype=np.float64)
+        lo, hi = qp.min(axis=0) - g, qp.max(axis=0) + g
+        lo[2] = qp[:, 2].min()
+        qkeys = _voxel_means(qp, params.voxel_m)
+        for i in range(len(out)):
+            P = out[i]
+            if P.scan == Q.scan:
+                continue
+            pp = np.asarray(P.points, dtype=np.float64)
+            if np.any(pp.min(axis=0) > hi) or np.any(pp.max(axis=0) < lo):
+                continue
+            inside = np.all((pp >= lo) & (pp <= hi), axis=1)
+            n_in = int(np.count_nonzero(inside))
+            if n_in < params.view_split_min_points or len(pp) - n_in < params.view_split_min_points:
+                continue
+            d, _ = cKDTree(pp[inside]).query(qkeys, k=1, distance_upper_bound=params.fuse_near_m)
+            if np.mean(np.isfinite(d)) < params.view_split_cover:
+                continue
+            out[i], part = _split_patch(P, inside, next_index[P.scan])
+            next_index[P.scan] += 1
+            out.append(part)
+    return out
+
+
+def _split_patch(P: Patch, inside: np.ndarray, index: int) -> tuple[Patch, Patch]:
+    """(the rest of P, its ``inside`` points as patch ``index``), per-point arrays split alike."""
+    def take(a, m):
+        return None if a is None else np.asarray(a)[m]
+    lo, hi = P.points[inside].min(axis=0), P.points[inside].max(axis=0)
+    mine = [s for s in P.surfaces if lo[2] <= s.height <= hi[2] and
+            np.all(lo[:2] <= s.polygon.mean(axis=0)) and np.all(s.polygon.mean(axis=0) <= hi[:2])]
+    rest = dataclasses.replace(P, points=P.points[~inside], normals=P.normals[~inside], colours=take(P.colours, ~inside),
+                               blind=take(P.blind, ~inside), surfaces=[s for s in P.surfaces if all(s is not m for m in mine)])
+    part = dataclasses.replace(P, index=index, points=P.points[inside], normals=P.normals[inside],
+                               colours=take(P.colours, inside), blind=take(P.blind, inside), surfaces=mine)
+    return rest, part
+
+
 def link_patches(patches: Sequence[Patch], frame_polygon, height: float, params: LinkParams = LinkParams(),
                  progress=None) -> LinkResult:
     """Algorithm 1 with the extensions of the module docstring on the patches of all scans (room
@@ -886,6 +985,8 @@ def link_patches(patches: Sequence[Patch], frame_polygon, height: float, params:
 
     Objects are numbered ``object_00`` ... by decreasing size (occupied voxels)."""
     t0 = time.perf_counter()
+    n_in = len(patches)
+    patches = split_by_views(patches, params)
     L = _Linker(patches, frame_polygon, height, params)
     t_prep = time.perf_counter() - t0
     L._propagate()
@@ -913,9 +1014,9 @@ def link_patches(patches: Sequence[Patch], frame_polygon, height: float, params:
             normals=np.vstack([p.normals for p in ps]), colours=cols, patches=[p.key for p in ps],
             support="floor" if main is None else ids[main], supports=[ids[o] for o in partners],
             support_height=h, centre_of_mass=np.asarray(C.com, dtype=np.float64), support_polygon=hull,
-            surfaces=[s for p in ps for s in p.surfaces]))
+            surfaces=[s for p in ps for s in p.surfaces], patch_points=[len(p.points) for p in ps]))
     dropped = sorted(L.patches[i].key for c in L.clusters if c not in sup for i in L.clusters[c].members)
-    metrics = {"patches": len(L.patches), "initially_stable": initially_stable, "links": links, "fusions": fusions,
+    metrics = {"patches": len(L.patches), "view_splits": len(L.patches) - n_in, "initially_stable": initially_stable, "links": links, "fusions": fusions,
                "rounds": rounds, "objects": len(out), "dropped_patches": len(dropped),
                "unsupported_at_the_end": len(L.stable) - len(sup), "stability_evaluations": L.evaluations,
                "seconds_prepare": round(t_prep, 3), "seconds_link": round(t_link, 3),
