@@ -229,11 +229,12 @@ def test_objects_resting_on_a_surface_are_cut_from_it_and_linked_onto_it():
 
 def _shelf_with_box(step=0.01):
     """A 0.9 x 0.4 m open shelf (posts at the corners, boards at 0.10-0.12 and 0.66-0.68) with a
-    0.4 x 0.3 x 0.3 m box on its lower board; the board is seen only right of the box (what a box
-    leaves in view), the box's bottom edge joins the board there."""
+    0.4 x 0.3 x 0.3 m box on its lower board; the board is seen only left and right of the box
+    (what a box leaves in view), the box's bottom edge joins the board there."""
     parts = [_box((x, y, 0.0), (x + 0.03, y + 0.03, 1.2), step, faces=(1, 2, 3, 4))
              for x in (0.35, 1.22) for y in (1.07, 1.44)]
     parts.append(_plane("z", 0.12, 0.86, 1.22, 1.07, 1.47, step, (0, 0, 1)))           # lower board, right part
+    parts.append(_plane("z", 0.12, 0.38, 0.44, 1.07, 1.47, step, (0, 0, 1)))           # and left part
     parts.append(_plane("y", 1.07, 0.38, 1.22, 0.10, 0.12, step, (0, -1, 0)))          # its front edge
     parts.append(_box((0.38, 1.07, 0.66), (1.22, 1.47, 0.68), step, faces=(0, 3)))     # upper board
     shelf = (np.vstack([q for q, _ in parts]), np.vstack([n for _, n in parts]))
@@ -241,7 +242,7 @@ def _shelf_with_box(step=0.01):
     return shelf, box
 
 
-def test_a_box_in_a_shelf_is_cut_where_the_board_under_it_is_hidden():
+def test_a_box_in_a_shelf_is_cut_from_the_board_it_hides():
     (shelf, sn), (box, bn) = _shelf_with_box()
     room, rn = _room_shell()
     pts, nrm = np.vstack([room, shelf, box]), np.vstack([rn, sn, bn])
@@ -250,9 +251,9 @@ def test_a_box_in_a_shelf_is_cut_where_the_board_under_it_is_hidden():
     assert len(boxes) == 1                                   # the box on its own ...
     lo, hi = boxes[0].points.min(axis=0), boxes[0].points.max(axis=0)
     assert np.allclose(lo[:2], (0.45, 1.12), atol=0.011) and np.allclose(hi, (0.85, 1.42, 0.42), atol=0.011)
-    # ... because the board's outline reaches under it (the box's bottom edge at the board's height)
+    # ... because the two pieces of the board are one surface, whose outline reaches under the box
     board = [sf for q in patches for sf in q.surfaces if abs(sf.height - 0.12) < 0.01]
-    assert len(board) == 1 and board[0].polygon[:, 0].min() <= 0.46
+    assert len(board) == 1 and board[0].polygon[:, 0].min() <= 0.39 and board[0].polygon[:, 0].max() >= 1.21
     # the shelf stays one piece: its posts pass the boards' heights
     assert sum(1 for q in patches if q.points[:, 2].min() < 0.05) == 1
 

@@ -74,3 +74,20 @@ def test_support_top_is_the_board_under_the_box_not_a_lower_one():
     shelf.colliders["aabb_union"].pop(1)
     assert support_top(shelf, foot, 0.70, below_m=0.10) is None
     assert abs(support_top(shelf, foot, 0.70, below_m=1.0) - 0.12) < 1e-9
+
+
+def test_neighbours_that_overlap_give_way_the_larger_box_to_the_smaller():
+    from quake_addon.recon.object_seating import carve_overlaps
+    # a sparse patch's box on a bookshelf's top and the vase standing inside it, both held by the
+    # bookshelf: they would start interpenetrating and be thrown apart
+    junk = _model([BoxCollider(center=(0.0, 0.0, 0.18), size=(0.7, 0.2, 0.37))], location=(0.18, 2.35, 1.8),
+                  yaw=np.radians(90.0))
+    vase = _model([BoxCollider(center=(0.0, 0.0, 0.15), size=(0.1, 0.1, 0.3))], location=(0.16, 2.3, 1.8))
+    shelf = _model([BoxCollider(center=(0.0, 0.0, 0.9), size=(0.3, 0.9, 1.8))], location=(0.17, 2.3, 0.0))
+    models = {"shelf": shelf, "junk": junk, "vase": vase}
+    related = {frozenset(("shelf", "junk")), frozenset(("shelf", "vase"))}
+    assert carve_overlaps(models, related) == {"junk": 2}             # both collider sets of the larger one
+    v = _bounds(vase.colliders["aabb_union"][0], vase.pose)
+    assert all(_overlap(_bounds(c, junk.pose), v) < 1e-12 for c in junk.colliders["aabb_union"])
+    assert len(vase.colliders["aabb_union"]) == 1 and len(shelf.colliders["aabb_union"]) == 1
+    assert carve_overlaps(models, related) == {}                      # nothing left to do

@@ -26,7 +26,9 @@ object's own space (poses are a yaw and a translation, so "down" is −Z there t
   AABBs fill a shelf's open levels), so the two would start interpenetrating and be thrown apart;
   each box part that overlaps the supported object's collider box, grown by ``clearance_m`` in
   plan and above it, from the support height up, is replaced by the up to six boxes of the part
-  around that hole.
+  around that hole.  :func:`carve_overlaps` does the same for objects neither of which holds the
+  other (the larger collider box gives way): a vase inside the per-patch box of a sparse
+  neighbour, a chair pushed under a desk's block.
 
 Parameters (:class:`SeatingParams`): ``max_gap_m`` = 0.10, ``band_m`` = 0.05, ``flat_m`` = 0.005,
 ``foot_band_m`` = 0.25,
@@ -42,7 +44,8 @@ import numpy as np
 from ..geometry import quat_to_matrix
 from ..scene_model import BoxCollider
 
-__all__ = ["SeatingParams", "seat_on_support", "add_foot", "support_top", "add_support_surface", "carve_support"]
+__all__ = ["SeatingParams", "seat_on_support", "add_foot", "support_top", "add_support_surface", "carve_support",
+           "carve_overlaps"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,24 +203,29 @@ def _box_minus(lo: np.ndarray, hi: np.ndarray, hlo: np.ndarray, hhi: np.ndarray)
     return [(a, b) for a, b in out if np.all(b - a > 1e-4)]
 
 
-def carve_support(supporter, supported, support_height: float, params: SeatingParams = SeatingParams()) -> int:
-    """Remove from the supporter's box parts the room its supported object takes (module
-    docstring), in place, in every collider set.  Returns the number of parts replaced."""
-    Rs, ts = quat_to_matrix(supporter.pose.rotation), np.asarray(supporter.pose.location, dtype=np.float64)
-    Ro, to = quat_to_matrix(supported.pose.rotation), np.asarray(supported.pose.location, dtype=np.float64)
-    corners = []
-    for c in supported.colliders[supported.collider_method]:
-        pts = np.asarray(c.corners() if isinstance(c, BoxCollider) else c.points, dtype=np.float64)
-        corners.append(pts @ Ro.T + to)
-    if not corners:
+def _room_corners(model) -> np.ndarray:
+    """Corners (room frame) of every collider part of ``model``'s own method."""
+    R, t = quat_to_matrix(model.pose.rotation), np.asarray(model.pose.location, dtype=np.float64)
+    pts = [np.asarray(c.corners() if isinstance(c, BoxCollider) else c.points, dtype=np.float64)
+           for c in model.colliders[model.collider_method]]
+    return np.vstack(pts) @ R.T + t if pts else np.zeros((0, 3))
+
+
+def _carve(holder, inner, bottom: float | None, params: SeatingParams) -> int:
+    """Replace ``holder``'s box parts overlapping ``inner``'s collider box (grown by
+    ``clearance_m``; from ``bottom`` (room frame) up when given) by the boxes around it."""
+    corners = _room_corners(inner)
+    if len(corners) == 0:
         return 0
-    local = (np.vstack(corners) - ts) @ Rs                               # room -> supporter space
+    Rs, ts = quat_to_matrix(holder.pose.rotation), np.asarray(holder.pose.location, dtype=np.float64)
+    local = (corners - ts) @ Rs                                          # room -> holder space
     g = params.clearance_m
-    hlo, hhi = local.min(axis=0) - (g, g, 0.0), local.max(axis=0) + g
-    hlo[2] = float(support_height) - float(ts[2])
+    hlo, hhi = local.min(axis=0) - g, local.max(axis=0) + g
+    if bottom is not None:
+        hlo[2] = float(bottom) - float(ts[2])
     replaced = 0
     new_sets = {}
-    for name, parts in supporter.colliders.items():
+    for name, parts in holder.colliders.items():
         out = []
         for c in parts:
             if not isinstance(c, BoxCollider) or not np.allclose(np.abs(c.rotation), (1.0, 0.0, 0.0, 0.0), atol=1e-9):
@@ -232,5 +240,41 @@ def carve_support(supporter, supported, support_height: float, params: SeatingPa
             out.extend(BoxCollider(center=tuple(float(v) for v in (a + b) / 2), size=tuple(float(v) for v in b - a))
                        for a, b in pieces)
         new_sets[name] = out
-    supporter.colliders = new_sets
+    holder.colliders = new_sets
     return replaced
+
+
+def carve_support(supporter, supported, support_height: float, params: SeatingParams = SeatingParams()) -> int:
+    """Remove from the supporter's box parts the room its supported object takes (module
+    docstring), from the support height up, in place, in every collider set.  Returns the number
+    of parts replaced."""
+    return _carve(supporter, supported, support_height, params)
+
+
+def carve_overlaps(models: dict, related: set, params: SeatingParams = SeatingParams()) -> dict[str, int]:
+    """Objects that are neither's support and whose collider boxes overlap (a box inside the
+    per-patch box of a sparse neighbour, a chair under a desk's block) would start
+    interpenetrating: the one with the larger collider box gives way to the other, its box parts
+    replaced by the boxes around the other's (grown by ``clearance_m``).  ``models``: id ->
+    model; ``related``: frozensets of ids of supporter and supported.  Returns, per id, the
+    number of its parts replaced."""
+    ids = sorted(models)
+    box = {}
+    for i in ids:
+        c = _room_corners(models[i])
+        if len(c):
+            box[i] = (c.min(axis=0), c.max(axis=0))
+    out: dict[str, int] = {}
+    for k, a in enumerate(ids):
+        for b in ids[k + 1:]:
+            if a not in box or b not in box or frozenset((a, b)) in related:
+                continue
+            lo, hi = np.maximum(box[a][0], box[b][0]), np.minimum(box[a][1], box[b][1])
+            if np.any(hi - lo <= 0):
+                continue
+            va, vb = (float(np.prod(box[x][1] - box[x][0])) for x in (a, b))
+            holder, inner = (a, b) if (va, a) >= (vb, b) else (b, a)
+            n = _carve(models[holder], models[inner], None, params)
+            if n:
+                out[holder] = out.get(holder, 0) + n
+    return out

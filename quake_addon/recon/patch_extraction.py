@@ -60,12 +60,9 @@ Beyond the thesis (``PatchParams.thesis()`` switches all of it off):
   connected components, at ``surface_tolerance_m`` (wider than ``tolerance_m``: a desk top seen at
   a grazing angle is sparse), of points whose normal is within ``surface_normal_cos`` of
   vertical, flat to ``surface_max_dz_m`` and at least ``surface_min_area_m2`` big) are found among
-  the inside points.  What stands on a surface hides it, so a surface's outline is the 2-D convex
-  hull of its seen points and of what its piece of furniture has at its height
-  (:func:`_extend_surfaces`: points of its connected component within ``surface_slab_m`` of its
-  height and ``surface_grow_m`` of the seen outline that do not pass that height — the bottom edge
-  of a box on a board, the board's front edge, not the shelf's posts); pieces of one surface at
-  one height in one component (a board seen left and right of a box) are one surface.  A point
+  the inside points, outlined by the 2-D convex hull of their points; pieces of one surface at one
+  height in one connected component (a board seen left and right of the box that hides its
+  middle, :func:`_join_surfaces`) are one surface.  A point
   higher than ``rest_gap_m`` above a surface (above the surface's own noise) and at least
   ``rest_margin_m`` inside its outline *rests on* it, and so does one up to ``rest_rim_m`` outside
   that line that does not pass the surface's height (:func:`_passes_through`: nothing of its own
@@ -85,8 +82,7 @@ Parameters (:class:`PatchParams`): ``edge_m`` = 0.25, ``iterations`` = 30, ``ste
 ``fit_sample_m`` = 0.05, ``boundary_m`` = 0.15, ``wall_boundary_m`` = 0.05, ``floor_boundary_m`` =
 0.03, ``min_view_cos`` = 0.0, ``tolerance_m`` = 0.02, ``min_points`` = 100, ``separate_resting`` =
 True, ``surface_normal_cos`` = 0.94, ``surface_tolerance_m`` = 0.05, ``surface_max_dz_m`` = 0.02,
-``surface_min_area_m2`` = 0.01, ``rest_gap_m`` = 0.03, ``rest_margin_m`` = 0.01, ``surface_slab_m`` =
-0.01, ``surface_grow_m`` = 0.5, ``rest_rim_m`` = 0.03, ``rest_pass_below_m`` = 0.04,
+``surface_min_area_m2`` = 0.01, ``rest_gap_m`` = 0.03, ``rest_margin_m`` = 0.01, ``rest_rim_m`` = 0.03, ``rest_pass_below_m`` = 0.04,
 ``rest_pass_depth_m`` = 0.15, ``rest_pass_xy_m`` = 0.02.
 """
 from __future__ import annotations
@@ -135,8 +131,6 @@ class PatchParams:
     surface_min_area_m2: float = 0.01
     rest_gap_m: float = 0.03
     rest_margin_m: float = 0.01
-    surface_slab_m: float = 0.01
-    surface_grow_m: float = 0.5
     rest_rim_m: float = 0.03
     rest_pass_below_m: float = 0.04
     rest_pass_depth_m: float = 0.15
@@ -626,38 +620,17 @@ def _passes_through(points: np.ndarray, idx: np.ndarray, height: float, comp: np
     return out
 
 
-def _extend_surfaces(points: np.ndarray, surfaces: list[Surface], members: list[np.ndarray], comp: np.ndarray,
-                     params: PatchParams) -> tuple[list[Surface], list[np.ndarray]]:
-    """Outline each surface by what its piece of furniture has at its height, then join the pieces
-    of one surface.
-
-    What stands on a surface hides it: a box on a shelf board leaves only a strip of the board
-    beside it in view, and the seen outline does not reach under the box.  The outline is
-    therefore the hull of the seen surface and of every point of its connected component
-    (``comp``: labels of the clustering graph before the cut) within ``surface_slab_m`` of its
-    height and ``surface_grow_m`` of its seen outline that joins it within that slab: the board's
-    edges, the posts at its corners and the bottom of the box standing on it.  Then pieces at the same height (within
-    ``surface_max_dz_m``) of one component, a board seen left and right of the box, become one
-    surface outlined by the hull of all of them."""
-    if not surfaces:
+def _join_surfaces(points: np.ndarray, surfaces: list[Surface], members: list[np.ndarray], comp: np.ndarray,
+                   params: PatchParams) -> tuple[list[Surface], list[np.ndarray]]:
+    """Join the pieces of one surface that what stands on it split: a box on a shelf board hides
+    the board behind it, and the board may be seen as two pieces, left and right of the box, whose
+    outlines do not contain the box.  Pieces at the same height (within ``surface_max_dz_m``) of
+    one connected component (``comp``: labels of the clustering graph before the cut, the board
+    joined to itself through its edge and the shelf's posts) become one surface, outlined by the
+    hull of all of them."""
+    if len(surfaces) < 2:
         return surfaces, members
-    z = points[:, 2]
     owner = [int(np.bincount(comp[m]).argmax()) for m in members]
-    extended = []
-    for s, c, m in zip(surfaces, owner, members):
-        slab = np.flatnonzero((comp == c) & (np.abs(z - s.height) <= params.surface_slab_m))
-        if params.surface_grow_m > 0 and len(slab):
-            xy = points[slab, :2]
-            lo, hi = s.polygon.min(axis=0) - params.surface_grow_m, s.polygon.max(axis=0) + params.surface_grow_m
-            slab = slab[np.all((xy >= lo) & (xy <= hi), axis=1)]
-            slab = slab[signed_distance_to_polygon(points[slab, :2], s.polygon) <= params.surface_grow_m]
-            # not what passes the surface's height (a post beside a box top, the box's own sides)
-            slab = slab[~_passes_through(points, slab, s.height, comp, params)]
-        else:
-            slab = slab[:0]
-        grid = np.unique(np.round(points[slab, :2] / 0.005), axis=0) * 0.005
-        hull = convex_hull_2d(np.concatenate([s.polygon, grid])) if len(grid) else s.polygon
-        extended.append(dataclasses.replace(s, polygon=hull))
     order = sorted(range(len(surfaces)), key=lambda k: (owner[k], surfaces[k].height, k))
     groups: list[list[int]] = []
     for k in order:
@@ -670,12 +643,12 @@ def _extend_surfaces(points: np.ndarray, surfaces: list[Surface], members: list[
     out, out_members = [], []
     for g in sorted(groups, key=min):
         if len(g) == 1:
-            out.append(extended[g[0]])
+            out.append(surfaces[g[0]])
             out_members.append(members[g[0]])
             continue
         idx = np.sort(np.concatenate([members[k] for k in g]))
-        hull = convex_hull_2d(np.unique(np.concatenate([extended[k].polygon for k in g]), axis=0))
-        out.append(Surface(height=float(np.median(z[idx])), polygon=hull,
+        hull = convex_hull_2d(np.unique(np.concatenate([surfaces[k].polygon for k in g]), axis=0))
+        out.append(Surface(height=float(np.median(points[idx, 2])), polygon=hull,
                            area_m2=float(sum(surfaces[k].area_m2 for k in g)), n_points=int(len(idx))))
         out_members.append(idx)
     return out, out_members
@@ -687,7 +660,7 @@ class _RestingCut:
     at or below that height.
 
     The first call must get the whole clustering graph: its components join the pieces of one
-    surface (:func:`_extend_surfaces`) before the cut is made; ``surfaces`` / ``members`` are the
+    surface (:func:`_join_surfaces`) before the cut is made; ``surfaces`` / ``members`` are the
     joined ones from then on.  Later calls (on parts of the graph) apply the same cut."""
 
     def __init__(self, points: np.ndarray, surfaces: list[Surface], members: list[np.ndarray], params: PatchParams):
@@ -700,7 +673,7 @@ class _RestingCut:
         n = len(self.points)
         g = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
         comp = connected_components(g, directed=True, connection="weak")[1]
-        self.surfaces, self.members = _extend_surfaces(self.points, self.surfaces, self.members, comp, self.params)
+        self.surfaces, self.members = _join_surfaces(self.points, self.surfaces, self.members, comp, self.params)
         z = self.points[:, 2]
         self.masks = []
         for s in self.surfaces:

@@ -56,8 +56,8 @@ from .inputs import ReconError, ScanInput, load_scan_inputs
 from .room_frame import FrameParams, RoomFrame, extract_room_frame, merge_scans
 from .scan_alignment import AlignmentParams, AlignmentResult, align_scans
 from .object_collider import ObjectParams, make_object_model, write_object
-from .object_seating import (SeatingParams, add_foot, add_support_surface, carve_support, seat_on_support,
-                             support_top)
+from .object_seating import (SeatingParams, add_foot, add_support_surface, carve_overlaps, carve_support,
+                             seat_on_support, support_top)
 from .patch_extraction import PatchParams, scan_patches
 from .shell_texture import ShellTextureParams, plot_shell, texture_shell, write_texture_png
 from .stability_linking import LinkParams, link_patches
@@ -254,6 +254,9 @@ def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: 
         if obj.support != "floor" and obj.support in models:
             seating[obj.id]["carved_parts"] = carve_support(models[obj.support], models[obj.id], height,
                                                             params.seating)
+    related = {frozenset((o.id, o.support)) for o in link.objects if o.support != "floor"}
+    for oid, n in carve_overlaps(models, related, params.seating).items():
+        seating[oid]["carved_for_neighbours"] = n
     written = []
     for k, obj in enumerate(link.objects):
         model = models[obj.id]

@@ -118,7 +118,7 @@ Parameters (:class:`LinkParams`): ``voxel_m`` = 0.02, ``floor_gap_m`` = 0.03 (mu
 ``fuse_footprint`` = 0.6, ``fuse_view`` = 0.8, ``fuse_cover`` = 0.8, ``cover_cell_m`` = 0.05,
 ``surface_same_dz_m`` = 0.02, ``fuse`` = True, ``blind_support`` = True, ``fuse_hidden`` = 0.8,
 ``view_split`` = True, ``view_split_grow_m`` = 0.02, ``view_split_cover`` = 0.5, ``view_split_min_points``
-= 50.  :meth:`LinkParams.thesis` is Algorithm 1 as printed.
+= 50, ``view_split_below`` = 0.1.  :meth:`LinkParams.thesis` is Algorithm 1 as printed.
 """
 from __future__ import annotations
 
@@ -181,6 +181,7 @@ class LinkParams:
     view_split_grow_m: float = 0.02
     view_split_cover: float = 0.5
     view_split_min_points: int = 50
+    view_split_below: float = 0.1
 
     @classmethod
     def thesis(cls, floor_gap_m: float = 0.15) -> "LinkParams":
@@ -909,11 +910,13 @@ def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) 
     """Spread the resting cuts of one scan to the others (beyond the thesis; module docstring).
 
     A *resting view* Q is a patch that rests on a support surface of another patch of its own
-    scan (contacts as in (b)): patch extraction cut it from what it stands on there.  Another
+    scan (contacts as in (b), its lowest points at the surface and at most ``view_split_below`` of
+    them lower: a few of the box below that mixed pixels joined to it): patch extraction cut it
+    from what it stands on there.  Another
     scan's patch P that holds the same object still joined to its support (mixed pixels at the
     edge where a box meets a shelf board, the board's strip beside the box unseen) is split: its
-    points inside Q's bounding box, grown by ``view_split_grow_m`` in plan and at the top, from
-    Q's bottom up, become a patch of their own when they cover at least ``view_split_cover`` of
+    points inside the bounding box of Q's points higher than ``view_split_grow_m`` above that
+    surface, grown by ``view_split_grow_m`` in plan and at the top, become a patch of their own when they cover at least ``view_split_cover`` of
     Q's voxels (within ``fuse_near_m``) and both parts keep ``view_split_min_points`` points.  The
     new part is numbered after the scan's last patch; the surfaces go with the part holding their
     centre.  Returns the patches (the input when nothing splits)."""
@@ -931,17 +934,23 @@ def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) 
         for R in by_scan[Q.scan]:
             if R is Q:
                 continue
-            if any(s.height - params.surface_below_m <= qlo[2] <= s.height + params.surface_above_m and
-                   np.all(s.polygon.min(axis=0) <= qhi[:2]) and np.all(s.polygon.max(axis=0) >= qlo[:2]) and
-                   len(_surface_contacts(qp, s, params)) >= params.min_contact_points for s in R.surfaces):
-                resting.append(Q)
+            held = [s.height for s in R.surfaces
+                    if np.mean(qp[:, 2] < s.height - params.surface_below_m) <= params.view_split_below
+                    and np.percentile(qp[:, 2], 1) <= s.height + params.surface_above_m
+                    and np.all(s.polygon.min(axis=0) <= qhi[:2]) and np.all(s.polygon.max(axis=0) >= qlo[:2])
+                    and len(_surface_contacts(qp, s, params)) >= params.min_contact_points]
+            if held:
+                resting.append((Q, max(held)))
                 break
     next_index = {scan: max(pa.index for pa in ps) + 1 for scan, ps in by_scan.items()}
     g = params.view_split_grow_m
-    for Q in resting:
+    for Q, height in resting:
         qp = np.asarray(Q.points, dtype=np.float64)
+        qp = qp[qp[:, 2] > height + g]                  # what rises above the surface it rests on
+        if len(qp) < params.view_split_min_points:
+            continue
         lo, hi = qp.min(axis=0) - g, qp.max(axis=0) + g
-        lo[2] = qp[:, 2].min()
+        lo[2] = height + g
         qkeys = _voxel_means(qp, params.voxel_m)
         for i in range(len(out)):
             P = out[i]
