@@ -282,6 +282,36 @@ def test_a_cut_seen_from_one_spot_splits_the_joined_view_of_another():
     assert sum(box_obj.patch_points) == len(box_obj.points)
 
 
+def test_two_views_of_a_box_on_a_counter_fuse_though_one_sees_its_front_only():
+    counter, cn = _box((1.0, 0.05, 0.0), (2.6, 0.5, 0.9), 0.01)
+    box, bn = _box((1.35, 0.12, 0.9), (1.65, 0.38, 1.1), 0.01)
+    # scan a: the front of the box with the strip of counter top in front of it, cut from the counter
+    front = box[:, 1] <= 0.2
+    edge, en = _plane("z", 0.9, 1.35, 1.65, 0.09, 0.11, 0.01, (0, 0, 1))
+    a_front = _patch(np.vstack([box[front], edge]), np.vstack([bn[front], en]), "a", 1)
+    # scan b: the whole box
+    patches = [_patch(counter, cn, "a"), a_front, _patch(box, bn, "b"), _patch(counter, cn, "b", 1)]
+    res = link_patches(patches, ROOM, HEIGHT)
+    boxes = [o for o in res.objects if o.points[:, 2].min() > 0.85]
+    assert len(boxes) == 1 and ("a", 1) in boxes[0].patches and {k[0] for k in boxes[0].patches} == {"a", "b"}
+    assert boxes[0].support != "floor" and len(res.objects) == 2
+
+
+def test_a_view_split_takes_the_far_side_the_resting_view_did_not_see():
+    from quake_addon.recon.patch_extraction import Surface
+    from quake_addon.recon.stability_linking import _grow_on_surface
+    counter, _ = _box((1.0, 0.05, 0.0), (2.6, 0.5, 0.9), 0.01)
+    box, _ = _box((1.35, 0.12, 0.9), (1.65, 0.38, 1.1), 0.01)
+    pts = np.vstack([counter, box])
+    top = Surface(height=0.9, polygon=np.array([[1.0, 0.05], [2.6, 0.05], [2.6, 0.5], [1.0, 0.5]]), area_m2=0.7,
+                  n_points=100)
+    seed = np.zeros(len(pts), dtype=bool)
+    seed[len(counter):] = box[:, 1] <= 0.2                  # what the resting view saw: the box's front
+    grown = _grow_on_surface(pts, seed, top, 0.92, LinkParams())
+    assert np.all(grown[len(counter):][box[:, 2] > 0.92])   # the whole box above the cut ...
+    assert not np.any(grown[:len(counter)])                 # ... and nothing of the counter
+
+
 def test_desk_top_seen_alone_links_with_legs_seen_from_elsewhere():
     top, tn = _desk(top=True, legs=False)
     legs, ln = _desk(top=False, legs=True)

@@ -189,6 +189,20 @@ def test_stages_are_cached_and_redone_only_when_their_inputs_change(tiny3, recon
     assert not any(st["reused"] for st in forced["stages"].values())
 
 
+def test_the_shell_textured_in_a_second_process_is_the_serial_one(tiny3, recon, tmp_path):
+    assert recon[1]["stages"]["shell"]["in_second_process"]          # beside the objects stage
+    out = tmp_path / "scene"
+    shutil.copytree(recon[0], out)
+    (out / "recon" / "shell.json").unlink()
+    serial = reconstruct([tiny3[1]], out, until="shell", progress=None)    # no objects: here, serially
+    st = serial["stages"]["shell"]
+    assert not st["reused"] and not st["in_second_process"]
+    a = json.loads((recon[0] / "scene.json").read_text())["room"]
+    b = json.loads((out / "scene.json").read_text())["room"]
+    for key in ("shell_mesh", "shell_texture"):
+        assert a[key] == b[key] and (recon[0] / a[key]).read_bytes() == (out / b[key]).read_bytes()
+
+
 def test_until_align_writes_no_scene(tiny3, tmp_path):
     out = tmp_path / "scene"
     s = reconstruct([tiny3[1]], out, until="align", progress=None)

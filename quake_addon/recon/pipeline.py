@@ -80,6 +80,8 @@ class ReconParams:
     measure them; the defaults are those of the virtual rooms' floors); ``collider_thickness_m``:
     thickness of the wall, floor and ceiling slabs (thick enough that nothing tunnels through).
     ``merged_sample_m``: the merged cloud's averaging grid (frame extraction, plots, PLY).
+    ``parallel_shell``: texture the shell in a second process while the objects are made (the
+    same result; :class:`_ShellJob`).
     """
 
     alignment: AlignmentParams = AlignmentParams()
@@ -94,6 +96,7 @@ class ReconParams:
     room_restitution: float = 0.1
     collider_thickness_m: float = 0.25
     merged_sample_m: float = 0.02
+    parallel_shell: bool = True
 
 
 def stderr_progress(line: str) -> None:
@@ -273,6 +276,58 @@ def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: 
             "dropped_patches": [f"{s}:{i}" for s, i in link.dropped]}
 
 
+def _shell_in_process(inputs, poses, polygon, height: float, params: ShellTextureParams, loud: bool):
+    """The shell stage in a process of its own: the scans read again from ``inputs``."""
+    scans = load_scan_inputs(inputs)
+    return texture_shell(scans, poses, polygon, height, params, progress=stderr_progress if loud else None)
+
+
+class _ShellJob:
+    """The shell stage (3.3.7), in a second process while this one makes the objects when
+    ``beside`` (``ReconParams.parallel_shell``): given the alignment and the frame the two stages
+    are independent, each is mostly one core's work, and the result is the one a serial run gives
+    (the same code on the same inputs).  Spawned, not forked (the parent's thread pools do not
+    survive a fork); when no process can be started it runs here, serially."""
+
+    def __init__(self, inputs, scans, poses, frame: RoomFrame, params: ShellTextureParams, say, loud: bool,
+                 beside: bool):
+        self.t0 = time.perf_counter()
+        self.beside, self.seconds, self._st, self._pool, self._future = beside, 0.0, None, None, None
+        if beside:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+            try:
+                self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                self._future = self._pool.submit(_shell_in_process, inputs, [np.asarray(T) for T in poses],
+                                                 np.asarray(frame.polygon), float(frame.height), params, loud)
+                self._future.add_done_callback(self._finished)
+                say("shell: texturing in a second process while the objects are made")
+            except OSError as e:                        # no process to be had: do it here
+                say(f"shell: no second process ({e}); texturing here")
+                self._shutdown()
+                self.beside = False
+        if self._future is None:
+            self._st = texture_shell(scans, poses, frame.polygon, frame.height, params, progress=say)
+            self.seconds = time.perf_counter() - self.t0
+
+    def _finished(self, _future) -> None:
+        self.seconds = time.perf_counter() - self.t0           # its own time, not the wait for it
+
+    def _shutdown(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def result(self):
+        if self._future is not None:
+            try:
+                self._st = self._future.result()
+            finally:
+                self._future = None
+                self._shutdown()
+        return self._st
+
+
 # ---------------------------------------------------------------------------------- the stages
 def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParams = ReconParams(),
                 force: bool = False, progress: Callable[[str], None] | None = stderr_progress) -> dict:
@@ -363,26 +418,20 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
                                            "seconds": round(time.perf_counter() - t0, 3), "metrics": lights.metrics}
 
         stage_metrics: dict = {}
-        shell = None
+        shell = shell_job = None
         if frame is not None and STAGES.index(until) >= STAGES.index("shell"):
-            t0 = time.perf_counter()
+            t_shell = time.perf_counter()
             k_shell = _key("shell", RECON_VERSION, dataclasses.asdict(params.shell), k_frame, k_align)
             cached = cache.get("shell", k_shell)
             if cached is not None and all((out / cached[k]).exists() for k in ("mesh", "texture")):
                 shell = cached
+                t_shell = time.perf_counter() - t_shell
                 say(f"shell: unchanged, reusing {out / cached['texture']}")
             else:
+                cached = None
                 poses = [frame.room_from_aligned @ W for W in align.poses]
-                st = texture_shell(scans, poses, frame.polygon, frame.height, params.shell, progress=say)
-                shell = {"mesh": f"meshes/room_shell_{k_shell[:12]}.ply",
-                         "texture": f"textures/room_shell_{k_shell[:12]}.png", "metrics": st.metrics}
-                write_mesh(out, shell["mesh"], np.round(st.vertices, 6), st.faces, uv=st.uv)
-                write_texture_png(st, out / shell["texture"])
-                plot_shell(st, out / PLOTS / "shell.png")
-                cache.put("shell", k_shell, shell)
-            stage_metrics["shell"] = shell["metrics"]
-            summary["stages"]["shell"] = {"reused": cached is not None and shell is cached,
-                                          "seconds": round(time.perf_counter() - t0, 3), "metrics": shell["metrics"]}
+                beside = params.parallel_shell and STAGES.index(until) >= STAGES.index("objects")
+                shell_job = _ShellJob(inputs, scans, poses, frame, params.shell, say, progress is not None, beside)
         objects = None
         if frame is not None and STAGES.index(until) >= STAGES.index("objects"):
             t0 = time.perf_counter()
@@ -401,6 +450,20 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
                                             "metrics": {"objects": len(objects["objects"]),
                                                         **{f"{k}_s": v.get("seconds") for k, v in
                                                            objects["metrics"].items()}}}
+        if shell_job is not None:
+            st = shell_job.result()
+            shell = {"mesh": f"meshes/room_shell_{k_shell[:12]}.ply",
+                     "texture": f"textures/room_shell_{k_shell[:12]}.png", "metrics": st.metrics}
+            write_mesh(out, shell["mesh"], np.round(st.vertices, 6), st.faces, uv=st.uv)
+            write_texture_png(st, out / shell["texture"])
+            plot_shell(st, out / PLOTS / "shell.png")
+            cache.put("shell", k_shell, shell)
+        if shell is not None:
+            stage_metrics["shell"] = shell["metrics"]
+            summary["stages"]["shell"] = {"reused": shell_job is None, "in_second_process": bool(shell_job and
+                                                                                            shell_job.beside),
+                                          "seconds": round(t_shell if shell_job is None else shell_job.seconds, 3),
+                                          "metrics": shell["metrics"]}
         if frame is not None:
             scene = _write_scene(out, scans, align, frame, lights, shell or _untextured_shell(out, frame), objects,
                                  params, scan_inputs, stage_metrics)

@@ -92,7 +92,8 @@ the pair with the highest score first, when their union is stable and one of the
   whose outlines touch: one desk top seen in two parts.
 
 except when S rests on L (contacts of (b) or (c) on L's patches, and the floor alone does not
-hold S): then only a *view* with at least ``fuse_view`` of S near L fuses (the same books seen
+hold S; edge contacts alone, at the height of a surface of a third cluster that S rests on too, are
+standing beside L on that surface, not on L: two views of one box on a counter): then only a *view* with at least ``fuse_view`` of S near L fuses (the same books seen
 again), so a vase on a desk, which some scan saw joined to the desk top, is not swallowed by the
 desk.  Voxel overlap, not distance: distinct objects that touch (a chair at a desk, a box beside a
 bed) share only their contact line.  Linking and fusion alternate until neither changes anything.
@@ -698,6 +699,15 @@ class _Linker:
             return set(hit)
         bigm = set(big.members)
         kinds = {self.contacts[p][q][3] for p in small.members for q in self.contacts[p] if q in bigm}
+        if kinds == {"edge"}:
+            # standing beside it on one surface (the bottom edge of a view of the same box is a
+            # "top" at the counter's height), not on it: both rest on a third cluster there
+            h_big = [self.contacts[p][q][2] for p in small.members for q in self.contacts[p] if q in bigm]
+            h_other = [self.contacts[p][q][2] for p in small.members for q in self.contacts[p]
+                       if q not in bigm and self.contacts[p][q][3] == "surface"]
+            tol = self.p.edge_below_m + self.p.edge_above_m
+            if h_other and all(min(abs(h - o) for o in h_other) <= tol for h in h_big):
+                kinds = set()
         if kinds:
             pts, _ = self._support(small.members, {small.id}, small.floor_hull, small.n_floor, small.wall_hull,
                                    stable=set())
@@ -916,7 +926,9 @@ def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) 
     scan's patch P that holds the same object still joined to its support (mixed pixels at the
     edge where a box meets a shelf board, the board's strip beside the box unseen) is split: its
     points inside the bounding box of Q's points higher than ``view_split_grow_m`` above that
-    surface, grown by ``view_split_grow_m`` in plan and at the top, become a patch of their own when they cover at least ``view_split_cover`` of
+    surface, grown by ``view_split_grow_m`` in plan and at the top, and what joins them above that
+    height inside the surface's outline (:func:`_grow_on_surface`: the far side Q did not see),
+    become a patch of their own when they cover at least ``view_split_cover`` of
     Q's voxels (within ``fuse_near_m``) and both parts keep ``view_split_min_points`` points.  The
     new part is numbered after the scan's last patch; the surfaces go with the part holding their
     centre.  Returns the patches (the input when nothing splits)."""
@@ -934,17 +946,18 @@ def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) 
         for R in by_scan[Q.scan]:
             if R is Q:
                 continue
-            held = [s.height for s in R.surfaces
+            held = [s for s in R.surfaces
                     if np.mean(qp[:, 2] < s.height - params.surface_below_m) <= params.view_split_below
                     and np.percentile(qp[:, 2], 1) <= s.height + params.surface_above_m
                     and np.all(s.polygon.min(axis=0) <= qhi[:2]) and np.all(s.polygon.max(axis=0) >= qlo[:2])
                     and len(_surface_contacts(qp, s, params)) >= params.min_contact_points]
             if held:
-                resting.append((Q, max(held)))
+                resting.append((Q, max(held, key=lambda s: s.height)))
                 break
     next_index = {scan: max(pa.index for pa in ps) + 1 for scan, ps in by_scan.items()}
     g = params.view_split_grow_m
-    for Q, height in resting:
+    for Q, surface in resting:
+        height = surface.height
         qp = np.asarray(Q.points, dtype=np.float64)
         qp = qp[qp[:, 2] > height + g]                  # what rises above the surface it rests on
         if len(qp) < params.view_split_min_points:
@@ -966,9 +979,30 @@ def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) 
             d, _ = cKDTree(pp[inside]).query(qkeys, k=1, distance_upper_bound=params.fuse_near_m)
             if np.mean(np.isfinite(d)) < params.view_split_cover:
                 continue
+            inside = _grow_on_surface(pp, inside, surface, height + g, params)
+            if len(pp) - int(np.count_nonzero(inside)) < params.view_split_min_points:
+                continue
             out[i], part = _split_patch(P, inside, next_index[P.scan])
             next_index[P.scan] += 1
             out.append(part)
+    return out
+
+
+def _grow_on_surface(points: np.ndarray, seed: np.ndarray, surface: Surface, z0: float,
+                     params: LinkParams) -> np.ndarray:
+    """``seed`` and what joins it (``voxel_m``) among the points above ``z0`` and
+    ``surface_margin_m`` inside the surface's outline: the rest of the object that the resting view
+    did not see (its far side), not the supporter's parts that rise at the outline's edge."""
+    cand = np.flatnonzero(points[:, 2] > z0)
+    if len(cand) == 0:
+        return seed
+    cand = cand[signed_distance_to_polygon(points[cand, :2], surface.polygon) < -params.surface_margin_m]
+    cand = np.union1d(cand, np.flatnonzero(seed))
+    from .patch_extraction import euclidean_clusters
+    lab = euclidean_clusters(points[cand], params.voxel_m, 1)
+    keep = np.isin(lab, np.unique(lab[seed[cand]]))
+    out = seed.copy()
+    out[cand[keep]] = True
     return out
 
 
