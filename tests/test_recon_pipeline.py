@@ -203,6 +203,35 @@ def test_the_shell_textured_in_a_second_process_is_the_serial_one(tiny3, recon, 
         assert a[key] == b[key] and (recon[0] / a[key]).read_bytes() == (out / b[key]).read_bytes()
 
 
+def test_a_second_process_that_breaks_leaves_the_shell_to_this_one(tiny3, recon, tmp_path, monkeypatch):
+    import concurrent.futures
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    class Broken:                                   # as a pool whose process cannot start
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def submit(self, *args, **kwargs):
+            f = Future()
+            f.set_exception(BrokenProcessPool("no process"))
+            return f
+
+        def shutdown(self, **kwargs):
+            pass
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", Broken)
+    out = tmp_path / "scene"
+    shutil.copytree(recon[0], out)
+    (out / "recon" / "shell.json").unlink()
+    lines = []
+    res = reconstruct([tiny3[1]], out, progress=lines.append)
+    assert not res["stages"]["shell"]["in_second_process"] and not res["stages"]["shell"]["reused"]
+    assert any("second process failed" in line for line in lines)
+    a = json.loads((recon[0] / "scene.json").read_text())["room"]["shell_texture"]
+    assert (recon[0] / a).read_bytes() == (out / a).read_bytes()
+
+
 def test_until_align_writes_no_scene(tiny3, tmp_path):
     out = tmp_path / "scene"
     s = reconstruct([tiny3[1]], out, until="align", progress=None)

@@ -81,7 +81,8 @@ class ReconParams:
     thickness of the wall, floor and ceiling slabs (thick enough that nothing tunnels through).
     ``merged_sample_m``: the merged cloud's averaging grid (frame extraction, plots, PLY).
     ``parallel_shell``: texture the shell in a second process while the objects are made (the
-    same result; :class:`_ShellJob`).
+    same result; :class:`_ShellJob`), from ``parallel_shell_min_scans`` scans on (starting the
+    process and reading the scans again costs about 3 s: more than the demo's two scans gain).
     """
 
     alignment: AlignmentParams = AlignmentParams()
@@ -97,6 +98,7 @@ class ReconParams:
     collider_thickness_m: float = 0.25
     merged_sample_m: float = 0.02
     parallel_shell: bool = True
+    parallel_shell_min_scans: int = 3
 
 
 def stderr_progress(line: str) -> None:
@@ -293,6 +295,7 @@ class _ShellJob:
                  beside: bool):
         self.t0 = time.perf_counter()
         self.beside, self.seconds, self._st, self._pool, self._future = beside, 0.0, None, None, None
+        self._here = (scans, poses, frame, params, say)
         if beside:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
@@ -307,8 +310,13 @@ class _ShellJob:
                 self._shutdown()
                 self.beside = False
         if self._future is None:
-            self._st = texture_shell(scans, poses, frame.polygon, frame.height, params, progress=say)
-            self.seconds = time.perf_counter() - self.t0
+            self._texture_here()
+
+    def _texture_here(self) -> None:
+        scans, poses, frame, params, say = self._here
+        t0 = time.perf_counter()
+        self._st = texture_shell(scans, poses, frame.polygon, frame.height, params, progress=say)
+        self.seconds = time.perf_counter() - t0
 
     def _finished(self, _future) -> None:
         self.seconds = time.perf_counter() - self.t0           # its own time, not the wait for it
@@ -320,8 +328,15 @@ class _ShellJob:
 
     def result(self):
         if self._future is not None:
+            from concurrent.futures.process import BrokenProcessPool
             try:
                 self._st = self._future.result()
+            except BrokenProcessPool:
+                # the second process could not start (a __main__ it cannot import again, such as a
+                # script read from stdin) or died: the same work here
+                self._here[4]("shell: the second process failed; texturing here")
+                self.beside = False
+                self._texture_here()
             finally:
                 self._future = None
                 self._shutdown()
@@ -430,7 +445,8 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
             else:
                 cached = None
                 poses = [frame.room_from_aligned @ W for W in align.poses]
-                beside = params.parallel_shell and STAGES.index(until) >= STAGES.index("objects")
+                beside = (params.parallel_shell and len(scans) >= params.parallel_shell_min_scans
+                          and STAGES.index(until) >= STAGES.index("objects"))
                 shell_job = _ShellJob(inputs, scans, poses, frame, params.shell, say, progress is not None, beside)
         objects = None
         if frame is not None and STAGES.index(until) >= STAGES.index("objects"):
