@@ -82,8 +82,8 @@ Parameters (:class:`PatchParams`): ``edge_m`` = 0.25, ``iterations`` = 30, ``ste
 ``fit_sample_m`` = 0.05, ``boundary_m`` = 0.15, ``wall_boundary_m`` = 0.05, ``floor_boundary_m`` =
 0.03, ``min_view_cos`` = 0.0, ``tolerance_m`` = 0.02, ``min_points`` = 100, ``separate_resting`` =
 True, ``surface_normal_cos`` = 0.94, ``surface_tolerance_m`` = 0.05, ``surface_max_dz_m`` = 0.02,
-``surface_min_area_m2`` = 0.01, ``rest_gap_m`` = 0.03, ``rest_margin_m`` = 0.01, ``rest_rim_m`` = 0.03, ``rest_pass_below_m`` = 0.04,
-``rest_pass_depth_m`` = 0.15, ``rest_pass_xy_m`` = 0.02.
+``surface_min_area_m2`` = 0.01, ``rest_gap_m`` = 0.03, ``rest_margin_m`` = 0.01, ``rest_rim_m`` = 0.03,
+``rest_pass_below_m`` = 0.04, ``rest_pass_depth_m`` = 0.15, ``rest_pass_xy_m`` = 0.02.
 """
 from __future__ import annotations
 

@@ -964,7 +964,7 @@ def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) 
             continue
         lo, hi = qp.min(axis=0) - g, qp.max(axis=0) + g
         lo[2] = height + g
-        qkeys = _voxel_means(qp, params.voxel_m)
+        qvox = _voxel_means(qp, params.voxel_m)
         for i in range(len(out)):
             P = out[i]
             if P.scan == Q.scan:
@@ -976,7 +976,7 @@ def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) 
             n_in = int(np.count_nonzero(inside))
             if n_in < params.view_split_min_points or len(pp) - n_in < params.view_split_min_points:
                 continue
-            d, _ = cKDTree(pp[inside]).query(qkeys, k=1, distance_upper_bound=params.fuse_near_m)
+            d, _ = cKDTree(pp[inside]).query(qvox, k=1, distance_upper_bound=params.fuse_near_m)
             if np.mean(np.isfinite(d)) < params.view_split_cover:
                 continue
             inside = _grow_on_surface(pp, inside, surface, height + g, params)
