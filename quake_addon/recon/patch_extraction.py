@@ -603,9 +603,8 @@ def horizontal_surfaces(points, normals, params: PatchParams = PatchParams()) ->
 
 def _passes_through(points: np.ndarray, idx: np.ndarray, height: float, comp: np.ndarray,
                     params: PatchParams) -> np.ndarray:
-    """Which of the points ``idx`` near a surface's height belong to something that passes that
-    height (a shelf's post, a chair's back leg and backrest, a box's side below its lid): points of
-    their own component (``comp``) from ``rest_pass_below_m`` to ``rest_pass_depth_m`` below the
+    """Which of the points ``idx`` at a surface's rim belong to something that passes its height
+    (a shelf's post, a chair's back bar): points of their own component (``comp``) from ``rest_pass_below_m`` to ``rest_pass_depth_m`` below the
     surface lie within ``rest_pass_xy_m`` of them in plan.  A box standing on a board, at its
     edge, has only the board under it."""
     from scipy.spatial import cKDTree

@@ -82,7 +82,7 @@ class ReconParams:
     ``merged_sample_m``: the merged cloud's averaging grid (frame extraction, plots, PLY).
     ``parallel_shell``: texture the shell in a second process while the objects are made (the
     same result; :class:`_ShellJob`), from ``parallel_shell_min_scans`` scans on (starting the
-    process and reading the scans again costs about 3 s: more than the demo's two scans gain).
+    process and reading the scans again eats what a room of two scans would gain).
     """
 
     alignment: AlignmentParams = AlignmentParams()

@@ -72,8 +72,10 @@ the board, not on an unseen floor.
 resting view — a patch of one scan that rests on a support surface of another patch of the same
 scan, so patch extraction cut it there — splits the patches of other scans that still hold the
 same object joined to its support (a box in a shelf seen where mixed pixels join its bottom edge
-to the board): their points inside the resting view's box (grown by ``view_split_grow_m``, from
-its bottom up) become a patch of their own when they cover ``view_split_cover`` of its voxels.
+to the board): their points inside the box of what the resting view shows above its surface
+(grown by ``view_split_grow_m``), with what joins them above that surface inside its outline (the
+far side the resting view did not see), become a patch of their own when they cover
+``view_split_cover`` of its voxels.
 Without it, one joined view makes fusion swallow the box into the shelf.
 
 **Fusion** (beyond the thesis): Algorithm 1 never joins two stable clusters, yet one object seen
@@ -93,7 +95,8 @@ the pair with the highest score first, when their union is stable and one of the
 
 except when S rests on L (contacts of (b) or (c) on L's patches, and the floor alone does not
 hold S; edge contacts alone, at the height of a surface of a third cluster that S rests on too, are
-standing beside L on that surface, not on L: two views of one box on a counter): then only a *view* with at least ``fuse_view`` of S near L fuses (the same books seen
+standing beside L on that surface, not on L: two views of one box on a counter): then only a
+*view* with at least ``fuse_view`` of S near L fuses (the same books seen
 again), so a vase on a desk, which some scan saw joined to the desk top, is not swallowed by the
 desk.  Voxel overlap, not distance: distinct objects that touch (a chair at a desk, a box beside a
 bed) share only their contact line.  Linking and fusion alternate until neither changes anything.
@@ -132,7 +135,7 @@ import numpy as np
 from ..geometry import (convex_hull_2d, distance_to_edges, distance_to_polygon, points_in_polygon, polygon_area,
                         polygon_min_width, signed_distance_to_polygon)
 from .object_mesh import footprint_rectangle
-from .patch_extraction import Patch, Surface
+from .patch_extraction import Patch, Surface, euclidean_clusters
 
 __all__ = ["LinkParams", "LinkedObject", "LinkResult", "centre_of_mass", "support_polygon", "is_stable",
            "split_by_views", "link_patches"]
@@ -998,7 +1001,6 @@ def _grow_on_surface(points: np.ndarray, seed: np.ndarray, surface: Surface, z0:
         return seed
     cand = cand[signed_distance_to_polygon(points[cand, :2], surface.polygon) < -params.surface_margin_m]
     cand = np.union1d(cand, np.flatnonzero(seed))
-    from .patch_extraction import euclidean_clusters
     lab = euclidean_clusters(points[cand], params.voxel_m, 1)
     keep = np.isin(lab, np.unique(lab[seed[cand]]))
     out = seed.copy()
@@ -1013,8 +1015,9 @@ def _split_patch(P: Patch, inside: np.ndarray, index: int) -> tuple[Patch, Patch
     lo, hi = P.points[inside].min(axis=0), P.points[inside].max(axis=0)
     mine = [s for s in P.surfaces if lo[2] <= s.height <= hi[2] and
             np.all(lo[:2] <= s.polygon.mean(axis=0)) and np.all(s.polygon.mean(axis=0) <= hi[:2])]
-    rest = dataclasses.replace(P, points=P.points[~inside], normals=P.normals[~inside], colours=take(P.colours, ~inside),
-                               blind=take(P.blind, ~inside), surfaces=[s for s in P.surfaces if all(s is not m for m in mine)])
+    rest = dataclasses.replace(P, points=P.points[~inside], normals=P.normals[~inside],
+                               colours=take(P.colours, ~inside), blind=take(P.blind, ~inside),
+                               surfaces=[s for s in P.surfaces if all(s is not m for m in mine)])
     part = dataclasses.replace(P, index=index, points=P.points[inside], normals=P.normals[inside],
                                colours=take(P.colours, inside), blind=take(P.blind, inside), surfaces=mine)
     return rest, part
@@ -1059,7 +1062,8 @@ def link_patches(patches: Sequence[Patch], frame_polygon, height: float, params:
             support_height=h, centre_of_mass=np.asarray(C.com, dtype=np.float64), support_polygon=hull,
             surfaces=[s for p in ps for s in p.surfaces], patch_points=[len(p.points) for p in ps]))
     dropped = sorted(L.patches[i].key for c in L.clusters if c not in sup for i in L.clusters[c].members)
-    metrics = {"patches": len(L.patches), "view_splits": len(L.patches) - n_in, "initially_stable": initially_stable, "links": links, "fusions": fusions,
+    metrics = {"patches": len(L.patches), "view_splits": len(L.patches) - n_in, "initially_stable": initially_stable,
+               "links": links, "fusions": fusions,
                "rounds": rounds, "objects": len(out), "dropped_patches": len(dropped),
                "unsupported_at_the_end": len(L.stable) - len(sup), "stability_evaluations": L.evaluations,
                "seconds_prepare": round(t_prep, 3), "seconds_link": round(t_link, 3),
