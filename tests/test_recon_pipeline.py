@@ -189,18 +189,30 @@ def test_stages_are_cached_and_redone_only_when_their_inputs_change(tiny3, recon
     assert not any(st["reused"] for st in forced["stages"].values())
 
 
-def test_the_shell_textured_in_a_second_process_is_the_serial_one(tiny3, recon, tmp_path):
-    assert recon[1]["stages"]["shell"]["in_second_process"]          # beside the objects stage
+def test_lights_and_shell_made_in_a_second_process_are_the_serial_ones(tiny3, recon, tmp_path):
+    for stage in ("lights", "shell"):                                  # beside the objects stage
+        assert recon[1]["stages"][stage]["in_second_process"], stage
     out = tmp_path / "scene"
     shutil.copytree(recon[0], out)
-    (out / "recon" / "shell.json").unlink()
+    for stage in ("lights", "shell"):
+        (out / "recon" / f"{stage}.json").unlink()
     serial = reconstruct([tiny3[1]], out, until="shell", progress=None)    # no objects: here, serially
-    st = serial["stages"]["shell"]
-    assert not st["reused"] and not st["in_second_process"]
-    a = json.loads((recon[0] / "scene.json").read_text())["room"]
-    b = json.loads((out / "scene.json").read_text())["room"]
+    for stage in ("lights", "shell"):
+        st = serial["stages"][stage]
+        assert not st["reused"] and not st["in_second_process"], stage
+    assert list(serial["stages"]) == ["align", "frame", "lights", "shell"]
+    a = json.loads((recon[0] / "scene.json").read_text())
+    b = json.loads((out / "scene.json").read_text())
     for key in ("shell_mesh", "shell_texture"):
-        assert a[key] == b[key] and (recon[0] / a[key]).read_bytes() == (out / b[key]).read_bytes()
+        assert a["room"][key] == b["room"][key] and (recon[0] / a["room"][key]).read_bytes() == \
+            (out / b["room"][key]).read_bytes()
+    assert a["lights"] == b["lights"] and len(a["lights"]) > 0
+    def timeless(x):                                   # the same detection, timed apart
+        if isinstance(x, dict):
+            return {k: timeless(v) for k, v in x.items() if k != "seconds"}
+        return [timeless(v) for v in x] if isinstance(x, list) else x
+    assert timeless(json.loads((out / "recon" / "lights.json").read_text())) == \
+        timeless(json.loads((recon[0] / "recon" / "lights.json").read_text()))
 
 
 def test_a_second_process_that_breaks_leaves_the_shell_to_this_one(tiny3, recon, tmp_path, monkeypatch):
@@ -227,6 +239,7 @@ def test_a_second_process_that_breaks_leaves_the_shell_to_this_one(tiny3, recon,
     lines = []
     res = reconstruct([tiny3[1]], out, progress=lines.append)
     assert not res["stages"]["shell"]["in_second_process"] and not res["stages"]["shell"]["reused"]
+    assert res["stages"]["lights"]["reused"]            # only what is not cached is made again
     assert any("second process failed" in line for line in lines)
     a = json.loads((recon[0] / "scene.json").read_text())["room"]["shell_texture"]
     assert (recon[0] / a).read_bytes() == (out / a).read_bytes()

@@ -80,9 +80,10 @@ class ReconParams:
     measure them; the defaults are those of the virtual rooms' floors); ``collider_thickness_m``:
     thickness of the wall, floor and ceiling slabs (thick enough that nothing tunnels through).
     ``merged_sample_m``: the merged cloud's averaging grid (frame extraction, plots, PLY).
-    ``parallel_shell``: texture the shell in a second process while the objects are made (the
-    same result; :class:`_ShellJob`), from ``parallel_shell_min_scans`` scans on (starting the
-    process and reading the scans again eats what a room of two scans would gain).
+    ``second_process``: detect the lights and texture the shell in a second process while this
+    one makes the objects (the same result; :class:`_RoomStagesJob`), from
+    ``second_process_min_scans`` scans on (starting the process and reading the scans again eats
+    what a room of two scans would gain) and on a machine of two cores or more.
     """
 
     alignment: AlignmentParams = AlignmentParams()
@@ -97,8 +98,8 @@ class ReconParams:
     room_restitution: float = 0.1
     collider_thickness_m: float = 0.25
     merged_sample_m: float = 0.02
-    parallel_shell: bool = True
-    parallel_shell_min_scans: int = 3
+    second_process: bool = True
+    second_process_min_scans: int = 3
 
 
 def stderr_progress(line: str) -> None:
@@ -278,69 +279,80 @@ def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: 
             "dropped_patches": [f"{s}:{i}" for s, i in link.dropped]}
 
 
-def _shell_in_process(inputs, poses, polygon, height: float, params: ShellTextureParams, loud: bool):
-    """The shell stage in a process of its own: the scans read again from ``inputs``."""
-    scans = load_scan_inputs(inputs)
-    return texture_shell(scans, poses, polygon, height, params, progress=stderr_progress if loud else None)
+def _room_stages(scans, poses, polygon, height: float, lights: LightParams | None,
+                 shell: ShellTextureParams | None, progress) -> dict:
+    """The stages that need only the aligned scans and the frame: the ceiling lights (3.3.4) when
+    ``lights``, the shell texture (3.3.7) when ``shell``; ``{stage: (result, seconds)}``."""
+    done = {}
+    if lights is not None:
+        t0 = time.perf_counter()
+        done["lights"] = (detect_lights(scans, poses, polygon, height, lights, progress=progress),
+                          time.perf_counter() - t0)
+    if shell is not None:
+        t0 = time.perf_counter()
+        done["shell"] = (texture_shell(scans, poses, polygon, height, shell, progress=progress),
+                         time.perf_counter() - t0)
+    return done
 
 
-class _ShellJob:
-    """The shell stage (3.3.7), in a second process while this one makes the objects when
-    ``beside`` (``ReconParams.parallel_shell``): given the alignment and the frame the two stages
-    are independent, each is mostly one core's work, and the result is the one a serial run gives
-    (the same code on the same inputs).  Spawned, not forked (the parent's thread pools do not
-    survive a fork); when no process can be started it runs here, serially."""
+def _room_stages_in_process(inputs, poses, polygon, height: float, lights, shell, loud: bool) -> dict:
+    """:func:`_room_stages` in a process of its own: the scans read again from ``inputs``."""
+    return _room_stages(load_scan_inputs(inputs), poses, polygon, height, lights, shell,
+                        stderr_progress if loud else None)
 
-    def __init__(self, inputs, scans, poses, frame: RoomFrame, params: ShellTextureParams, say, loud: bool,
-                 beside: bool):
-        self.t0 = time.perf_counter()
-        self.beside, self.seconds, self._st, self._pool, self._future = beside, 0.0, None, None, None
-        self._here = (scans, poses, frame, params, say)
+
+class _RoomStagesJob:
+    """The lights and the shell (:func:`_room_stages`), in a second process while this one makes
+    the objects when ``beside`` (``ReconParams.second_process``): given the alignment and the
+    frame they do not depend on the objects, each is mostly one core's work, and the result is
+    the one a serial run gives (the same code on the same inputs).  Spawned, not forked (the
+    parent's thread pools do not survive a fork); when no process can be started, or it dies,
+    the same work runs here, serially."""
+
+    def __init__(self, inputs, scans, poses, frame: RoomFrame, lights: LightParams | None,
+                 shell: ShellTextureParams | None, say, loud: bool, beside: bool):
+        self.beside, self._done, self._pool, self._future = beside, None, None, None
+        self._args = ([np.asarray(T) for T in poses], np.asarray(frame.polygon), float(frame.height), lights, shell)
+        self._scans, self._say = scans, say
         if beside:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
             try:
                 self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-                self._future = self._pool.submit(_shell_in_process, inputs, [np.asarray(T) for T in poses],
-                                                 np.asarray(frame.polygon), float(frame.height), params, loud)
-                self._future.add_done_callback(self._finished)
-                say("shell: texturing in a second process while the objects are made")
+                self._future = self._pool.submit(_room_stages_in_process, inputs, *self._args, loud)
+                say(f"{' and '.join(n for n, p in (('lights', lights), ('shell', shell)) if p is not None)}: "
+                    "in a second process while the objects are made")
             except OSError as e:                        # no process to be had: do it here
-                say(f"shell: no second process ({e}); texturing here")
+                say(f"no second process ({e}); lights and shell here")
                 self._shutdown()
                 self.beside = False
         if self._future is None:
-            self._texture_here()
+            self._here()
 
-    def _texture_here(self) -> None:
-        scans, poses, frame, params, say = self._here
-        t0 = time.perf_counter()
-        self._st = texture_shell(scans, poses, frame.polygon, frame.height, params, progress=say)
-        self.seconds = time.perf_counter() - t0
-
-    def _finished(self, _future) -> None:
-        self.seconds = time.perf_counter() - self.t0           # its own time, not the wait for it
+    def _here(self) -> None:
+        self._done = _room_stages(self._scans, *self._args, self._say)
 
     def _shutdown(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
-    def result(self):
+    def result(self) -> dict:
+        """``{stage: (result, its own seconds)}`` for the stages asked for."""
         if self._future is not None:
             from concurrent.futures.process import BrokenProcessPool
             try:
-                self._st = self._future.result()
+                self._done = self._future.result()
             except BrokenProcessPool:
                 # the second process could not start (a __main__ it cannot import again, such as a
                 # script read from stdin) or died: the same work here
-                self._here[4]("shell: the second process failed; texturing here")
+                self._say("lights and shell: the second process failed; doing them here")
                 self.beside = False
-                self._texture_here()
+                self._here()
             finally:
                 self._future = None
                 self._shutdown()
-        return self._st
+        return self._done
 
 
 # ---------------------------------------------------------------------------------- the stages
@@ -416,38 +428,35 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
         write_ply(PointCloud(shown, colours), out / CACHE / "merged_cloud.ply",
                   comment=f"quake reconstruct: merged cloud, {'room' if frame is not None else 'alignment'} frame")
 
-        lights = None
-        if STAGES.index(until) >= STAGES.index("lights"):
-            t0 = time.perf_counter()
+        # lights and shell need only the alignment and the frame: beside the objects stage when
+        # there is one (a second process), else here and now
+        lights = shell = room_job = light_params = shell_params = k_lights = k_shell = None
+        if frame is not None and STAGES.index(until) >= STAGES.index("lights"):
             k_lights = _key("lights", RECON_VERSION, dataclasses.asdict(params.lights), k_frame, k_align)
             cached = cache.get("lights", k_lights)
-            poses = [frame.room_from_aligned @ W for W in align.poses]
             if cached is not None:
                 lights = LightDetection.from_dict(cached)
                 say(f"lights: unchanged, reusing {out / CACHE / 'lights.json'}")
+                summary["stages"]["lights"] = {"reused": True, "seconds": 0.0, "metrics": lights.metrics}
             else:
-                lights = detect_lights(scans, poses, frame.polygon, frame.height, params.lights, progress=say)
-                cache.put("lights", k_lights, lights.to_dict())
-                plot_lights(lights, frame.polygon, out / PLOTS / "lights.png")
-            summary["stages"]["lights"] = {"reused": cached is not None,
-                                           "seconds": round(time.perf_counter() - t0, 3), "metrics": lights.metrics}
-
-        stage_metrics: dict = {}
-        shell = shell_job = None
+                light_params = params.lights
         if frame is not None and STAGES.index(until) >= STAGES.index("shell"):
-            t_shell = time.perf_counter()
             k_shell = _key("shell", RECON_VERSION, dataclasses.asdict(params.shell), k_frame, k_align)
             cached = cache.get("shell", k_shell)
             if cached is not None and all((out / cached[k]).exists() for k in ("mesh", "texture")):
                 shell = cached
-                t_shell = time.perf_counter() - t_shell
                 say(f"shell: unchanged, reusing {out / cached['texture']}")
+                summary["stages"]["shell"] = {"reused": True, "seconds": 0.0, "metrics": shell["metrics"]}
             else:
-                cached = None
-                poses = [frame.room_from_aligned @ W for W in align.poses]
-                beside = (params.parallel_shell and len(scans) >= params.parallel_shell_min_scans
-                          and STAGES.index(until) >= STAGES.index("objects"))
-                shell_job = _ShellJob(inputs, scans, poses, frame, params.shell, say, progress is not None, beside)
+                shell_params = params.shell
+        if light_params is not None or shell_params is not None:
+            beside = (params.second_process and (os.cpu_count() or 1) >= 2
+                      and len(scans) >= params.second_process_min_scans
+                      and STAGES.index(until) >= STAGES.index("objects"))
+            room_job = _RoomStagesJob(inputs, scans, [frame.room_from_aligned @ W for W in align.poses], frame,
+                                      light_params, shell_params, say, progress is not None, beside)
+
+        stage_metrics: dict = {}
         objects = None
         if frame is not None and STAGES.index(until) >= STAGES.index("objects"):
             t0 = time.perf_counter()
@@ -466,20 +475,28 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
                                             "metrics": {"objects": len(objects["objects"]),
                                                         **{f"{k}_s": v.get("seconds") for k, v in
                                                            objects["metrics"].items()}}}
-        if shell_job is not None:
-            st = shell_job.result()
-            shell = {"mesh": f"meshes/room_shell_{k_shell[:12]}.ply",
-                     "texture": f"textures/room_shell_{k_shell[:12]}.png", "metrics": st.metrics}
-            write_mesh(out, shell["mesh"], np.round(st.vertices, 6), st.faces, uv=st.uv)
-            write_texture_png(st, out / shell["texture"])
-            plot_shell(st, out / PLOTS / "shell.png")
-            cache.put("shell", k_shell, shell)
+        if room_job is not None:
+            done = room_job.result()
+            where = {"in_second_process": room_job.beside}
+            if "lights" in done:
+                lights, seconds = done["lights"]
+                cache.put("lights", k_lights, lights.to_dict())
+                plot_lights(lights, frame.polygon, out / PLOTS / "lights.png")
+                summary["stages"]["lights"] = {"reused": False, **where, "seconds": round(seconds, 3),
+                                               "metrics": lights.metrics}
+            if "shell" in done:
+                st, seconds = done["shell"]
+                shell = {"mesh": f"meshes/room_shell_{k_shell[:12]}.ply",
+                         "texture": f"textures/room_shell_{k_shell[:12]}.png", "metrics": st.metrics}
+                write_mesh(out, shell["mesh"], np.round(st.vertices, 6), st.faces, uv=st.uv)
+                write_texture_png(st, out / shell["texture"])
+                plot_shell(st, out / PLOTS / "shell.png")
+                cache.put("shell", k_shell, shell)
+                summary["stages"]["shell"] = {"reused": False, **where, "seconds": round(seconds, 3),
+                                              "metrics": shell["metrics"]}
         if shell is not None:
             stage_metrics["shell"] = shell["metrics"]
-            summary["stages"]["shell"] = {"reused": shell_job is None, "in_second_process": bool(shell_job and
-                                                                                            shell_job.beside),
-                                          "seconds": round(t_shell if shell_job is None else shell_job.seconds, 3),
-                                          "metrics": shell["metrics"]}
+        summary["stages"] = {k: summary["stages"][k] for k in STAGES if k in summary["stages"]}
         if frame is not None:
             scene = _write_scene(out, scans, align, frame, lights, shell or _untextured_shell(out, frame), objects,
                                  params, scan_inputs, stage_metrics)

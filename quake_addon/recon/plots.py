@@ -33,8 +33,36 @@ def _save(plt, fig, path) -> None:
     plt.close(fig)
 
 
-def _thin(n: int, limit: int = 200_000) -> slice:
-    return slice(None, None, max(1, n // limit))
+def _points_image(ax, x, y, rgb, *, cell_m: float = 0.02, extent=None, categorical: bool = False) -> tuple:
+    """Draw points as an image of ``cell_m`` cells (mean colour per cell; the last point's colour
+    when ``categorical``), not as a scatter: a scatter of 10^5 points takes matplotlib seconds to
+    draw, the image milliseconds, and a cell of the clouds' 2 cm spacing leaves no gaps.
+    ``rgb`` (N, 3) in 0..1 or one colour; ``extent`` (x0, x1, y0, y1) to share a grid between
+    layers.  Returns the extent used."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if extent is None:
+        if not len(x):
+            return (0.0, 1.0, 0.0, 1.0)
+        extent = (float(x.min()), float(x.max()) + cell_m, float(y.min()), float(y.max()) + cell_m)
+    x0, x1, y0, y1 = extent
+    nx, ny = max(1, int(np.ceil((x1 - x0) / cell_m))), max(1, int(np.ceil((y1 - y0) / cell_m)))
+    if not len(x):
+        return extent
+    rgb = np.broadcast_to(np.asarray(rgb, dtype=float), (len(x), 3))
+    cell = (np.clip(((y - y0) / cell_m).astype(np.int64), 0, ny - 1) * nx
+            + np.clip(((x - x0) / cell_m).astype(np.int64), 0, nx - 1))
+    image = np.zeros((ny * nx, 4))
+    if categorical:
+        image[cell, :3] = rgb                           # fancy assignment: the last point wins
+        image[cell, 3] = 1.0
+    else:
+        count = np.bincount(cell, minlength=nx * ny)
+        for c in range(3):
+            image[:, c] = np.bincount(cell, weights=rgb[:, c], minlength=nx * ny) / np.maximum(count, 1)
+        image[:, 3] = count > 0
+    ax.imshow(image.reshape(ny, nx, 4), origin="lower", extent=(x0, x0 + nx * cell_m, y0, y0 + ny * cell_m),
+              interpolation="nearest")
+    return extent
 
 
 def plot_similarity(alignment, path) -> None:
@@ -62,8 +90,8 @@ def plot_pose_tree(alignment, points, path, frame_transform=None, polygon=None) 
     plt, fig = _figure(8, 6)
     ax = fig.add_subplot(111)
     F = np.eye(4) if frame_transform is None else np.asarray(frame_transform)
-    p = apply_transform(F, points[_thin(len(points))])
-    ax.scatter(p[:, 0], p[:, 1], s=0.05, c="0.75", rasterized=True)
+    p = apply_transform(F, points)
+    _points_image(ax, p[:, 0], p[:, 1], (0.75, 0.75, 0.75))
     if polygon is not None:
         q = np.vstack([polygon, polygon[:1]])
         ax.plot(q[:, 0], q[:, 1], "-", color="0.3", lw=1)
@@ -93,22 +121,31 @@ def plot_pose_tree(alignment, points, path, frame_transform=None, polygon=None) 
 
 def plot_merged_cloud(points, colours, scan_index, path, names=None) -> None:
     plt, fig = _figure(13, 5.5)
-    sl = _thin(len(points))
-    p = points[sl]
+    p = points
     ax = fig.add_subplot(121)
     if colours is not None:
-        ax.scatter(p[:, 0], p[:, 1], s=0.05, c=colours[sl] / 255.0, rasterized=True)
+        _points_image(ax, p[:, 0], p[:, 1], np.asarray(colours, dtype=float) / 255.0)
     else:
-        ax.scatter(p[:, 0], p[:, 1], s=0.05, c=p[:, 2], cmap="viridis", rasterized=True)
+        z = p[:, 2]
+        _points_image(ax, p[:, 0], p[:, 1],
+                      plt.get_cmap("viridis")((z - z.min()) / max(float(np.ptp(z)), 1e-9))[:, :3])
     ax.set_aspect("equal")
     ax.set_title(f"Merged cloud from above ({len(points):,} points after a 2 cm average)", fontsize=9)
     ax2 = fig.add_subplot(122)
-    sc = ax2.scatter(p[:, 0], p[:, 1], s=0.05, c=scan_index[sl], cmap="tab20", rasterized=True)
+    cmap = plt.get_cmap("tab20")
+    n_scans = max(1, int(np.max(scan_index)) + 1) if len(scan_index) else 1
+    # the highest point of a cell on top: sorted by height, so that the last one drawn is it
+    order = np.argsort(p[:, 2], kind="stable")
+    _points_image(ax2, p[order, 0], p[order, 1], cmap(np.asarray(scan_index)[order] % 20)[:, :3], categorical=True)
     ax2.set_aspect("equal")
     ax2.set_title("coloured by scan", fontsize=9)
     if names is not None and len(names) <= 20:
-        cb = fig.colorbar(sc, ax=ax2, ticks=range(len(names)))
-        cb.ax.set_yticklabels(names, fontsize=6)
+        from matplotlib.cm import ScalarMappable
+        from matplotlib.colors import BoundaryNorm, ListedColormap
+        shown = ListedColormap([cmap(k % 20) for k in range(n_scans)])
+        sc = ScalarMappable(norm=BoundaryNorm(np.arange(n_scans + 1) - 0.5, n_scans), cmap=shown)
+        cb = fig.colorbar(sc, ax=ax2, ticks=range(n_scans))
+        cb.ax.set_yticklabels(names[:n_scans], fontsize=6)
     _save(plt, fig, path)
 
 
@@ -140,13 +177,20 @@ def plot_objects(objects, background, path) -> None:
     ``support``."""
     plt, fig = _figure(14, 6)
     cmap = plt.get_cmap("tab20")
-    bg = background[_thin(len(background), 150_000)]
+    bg = np.asarray(background, dtype=float)
     for k, (ax, (i, j), title) in enumerate(zip((fig.add_subplot(121), fig.add_subplot(122)),
                                                ((0, 1), (0, 2)), ("from above", "from the side (x-z)"))):
-        ax.scatter(bg[:, i], bg[:, j], s=0.03, c="0.8", rasterized=True)
+        everything = np.vstack([bg] + [o.points for o in objects]) if objects else bg
+        extent = None
+        if len(everything):
+            extent = (float(everything[:, i].min()), float(everything[:, i].max()) + 0.02,
+                      float(everything[:, j].min()), float(everything[:, j].max()) + 0.02)
+        _points_image(ax, bg[:, i], bg[:, j], (0.8, 0.8, 0.8), extent=extent)
+        if objects:
+            p = np.vstack([o.points for o in objects])
+            colour = np.vstack([np.tile(cmap(n % 20)[:3], (len(o.points), 1)) for n, o in enumerate(objects)])
+            _points_image(ax, p[:, i], p[:, j], colour, extent=extent, categorical=True)
         for n, o in enumerate(objects):
-            p = o.points[_thin(len(o.points), 20_000)]
-            ax.scatter(p[:, i], p[:, j], s=0.3, color=cmap(n % 20), rasterized=True)
             c = np.median(o.points, axis=0)
             if k == 0:
                 ax.annotate(o.id.replace("object_", ""), (c[i], c[j]), fontsize=7, ha="center",
