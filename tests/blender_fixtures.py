@@ -4,8 +4,8 @@
 colliders) with a heavy low box, a tall thin ornament (0.05 x 0.05 x 0.4 m),
 a stack of three boxes, a two-part cabinet, a fixed built-in counter and a
 convex-hull vase standing on the low box.  ``build_slide_model``: the same room with two 0.3 m cubes of
-friction 0.2 and 0.8 on a floor of friction 1.0 (Bullet multiplies the two
-bodies' frictions, so the cubes' values are the contact coefficients).
+materials 0.04 and 0.64 on a floor of friction 1.0: contact coefficients 0.2 and 0.8 by the
+pair rule sqrt(mu_a mu_b) (docs/scene_model.md).
 
 Motions: ``quake_motion`` scales the real record ``AA06EA01.csv`` to a JMA
 intensity over a 20 s window; ``constant_push_motion`` is a constant
@@ -133,17 +133,21 @@ def build_room_model(folder: Path) -> SceneModel:
     return model
 
 
-SLIDE_FRICTIONS = {"slider_low": 0.2, "slider_high": 0.8}
+SLIDE_FLOOR_FRICTION = 1.0
+SLIDE_CONTACTS = {"slider_low": 0.2, "slider_high": 0.8}       # the pair coefficients the test expects
+SLIDE_FRICTIONS = {k: mu ** 2 / SLIDE_FLOOR_FRICTION for k, mu in SLIDE_CONTACTS.items()}   # materials
 
 
 def build_slide_model(folder: Path) -> SceneModel:
-    """Two 0.3 m cubes (10 kg) with frictions 0.2 / 0.8 near the east wall, floor friction 1.0."""
+    """Two 0.3 m cubes (10 kg) with frictions 0.04 / 0.64 near the east wall, floor friction 1.0
+    (contacts 0.2 / 0.8)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     objs = [_box_object(folder, ident, ident, (0.3, 0.3, 0.3), [3.3, y, 0.0], mass=10.0, friction=mu,
                         restitution=0.0)
             for (ident, mu), y in zip(SLIDE_FRICTIONS.items(), (0.8, 2.2))]
-    model = SceneModel(room=_room(folder, friction=1.0), objects=objs, provenance=_provenance("blender_fixtures"))
+    model = SceneModel(room=_room(folder, friction=SLIDE_FLOOR_FRICTION), objects=objs,
+                       provenance=_provenance("blender_fixtures"))
     save_scene_model(model, folder)
     return model
 
@@ -158,20 +162,64 @@ def quake_motion(path: Path, intensity: str, window_s: float = 20.0, rate_hz: fl
     return Path(path)
 
 
-def constant_push_motion(path: Path, accel=(3.0, 0.0, 0.0), push_s: float = 1.0, total_s: float = 2.0,
-                         rate_hz: float = 60.0) -> Path:
-    """Room acceleration ``accel`` (m/s^2) for ``push_s``, then zero until ``total_s``; saved as npz."""
-    n = int(round(total_s * rate_hz))
-    k = int(round(push_s * rate_hz))
-    acc = np.zeros((n, 3))
-    acc[:k] = accel
-    dt = 1.0 / rate_hz
+def acceleration_motion(path: Path, accel, rate_hz: float, record: str) -> Path:
+    """The room acceleration ``accel`` (N, 3) m/s^2 sampled at ``rate_hz`` saved as a motion npz
+    (velocity and displacement by summation)."""
+    acc = np.asarray(accel, dtype=np.float64).reshape(-1, 3)
+    n, dt = len(acc), 1.0 / rate_hz
     vel = np.cumsum(acc, axis=0) * dt
     disp = np.cumsum(vel, axis=0) * dt
-    info = {"format": MOTION_FORMAT, "version": MOTION_VERSION, "record": "synthetic constant push",
+    info = {"format": MOTION_FORMAT, "version": MOTION_VERSION, "record": record,
             "scale_factor": 1.0, "achieved_intensity": None, "achieved_class": None,
             "target_intensity": None, "duration_s": n * dt, "n_frames": n, "rate_hz": rate_hz,
-            "pga_m_s2": float(np.linalg.norm(accel))}
+            "pga_m_s2": float(np.max(np.linalg.norm(acc, axis=1), initial=0.0))}
     save_motion(Motion(time_s=np.arange(n) * dt, acceleration=acc, velocity=vel, displacement=disp,
                        rate_hz=rate_hz, info=info), path)
     return Path(path)
+
+
+def constant_push_motion(path: Path, accel=(3.0, 0.0, 0.0), push_s: float = 1.0, total_s: float = 2.0,
+                         rate_hz: float = 60.0) -> Path:
+    """Room acceleration ``accel`` (m/s^2) for ``push_s``, then zero until ``total_s``; saved as npz."""
+    acc = np.zeros((int(round(total_s * rate_hz)), 3))
+    acc[:int(round(push_s * rate_hz))] = accel
+    return acceleration_motion(path, acc, rate_hz, "synthetic constant push")
+
+
+def sine_pulse_motion(path: Path, amplitude: float, frequency_hz: float, after_s: float = 4.0,
+                      rate_hz: float = 60.0) -> Path:
+    """One full sine of room acceleration along +x, ``amplitude`` sin(2 pi f t) for 0 <= t < 1/f
+    (the one-sine pulse of rocking studies), then ``after_s`` of rest; sampled at the frame rate
+    (the runtime applies one value per frame: the sample at t = j / rate)."""
+    n_pulse = int(round(rate_hz / frequency_hz))
+    t = np.arange(n_pulse + int(round(after_s * rate_hz))) / rate_hz
+    acc = np.zeros((len(t), 3))
+    acc[:n_pulse, 0] = amplitude * np.sin(2 * np.pi * frequency_hz * t[:n_pulse])
+    return acceleration_motion(path, acc, rate_hz, f"one-sine pulse {amplitude:.4g} m/s2 at {frequency_hz:g} Hz")
+
+
+def build_block_model(folder: Path, size=(0.3, 0.5, 1.8), *, floor_friction: float = 1.0,
+                      block_friction: float = 1.0, mass: float = 100.0, restitution: float = 0.0,
+                      floor_tilt_deg: float = 0.0, blocks: int = 1, block_frictions=None) -> SceneModel:
+    """A free rigid block (or ``blocks`` of them, 0.8 m apart along y, with ``block_frictions``) on the
+    room's floor, restitution ``restitution`` everywhere; ``floor_tilt_deg``: the floor slab turned
+    about y (its +x end down) with the blocks standing on it, turned alike."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    room = _room(folder, friction=floor_friction)
+    room.restitution = restitution
+    tilt = math.radians(floor_tilt_deg)
+    q = (math.cos(tilt / 2), 0.0, math.sin(tilt / 2), 0.0)      # about +y: +x goes down, the normal to +x
+    floor = room.colliders[0]
+    floor.rotation = q
+    top = np.asarray(floor.center) + np.array([math.sin(tilt), 0.0, math.cos(tilt)]) * floor.size[2] / 2
+    frictions = list(block_frictions) if block_frictions is not None else [block_friction] * blocks
+    objs = []
+    for k, mu in enumerate(frictions):
+        y = ROOM_D / 2 + 0.8 * (k - (len(frictions) - 1) / 2)
+        where = top + np.array([0.0, y - top[1], 0.0005])
+        objs.append(_box_object(folder, f"block_{k}", f"block {k}", size, where.tolist(), mass=mass,
+                                friction=mu, restitution=restitution, rotation=q))
+    model = SceneModel(room=room, objects=objs, provenance=_provenance("blender_fixtures"))
+    save_scene_model(model, folder)
+    return model

@@ -263,7 +263,7 @@ def test_write_back_artist_edits(room, tmp_path):
         ob.location.x += 0.5
         ob.rotation_quaternion = (math.cos(math.radians(15)), 0.0, 0.0, math.sin(math.radians(15)))
         built["objects"]["cabinet"].rigid_body.mass = 75.0
-        built["objects"]["stack_2"].rigid_body.friction = 0.25
+        built["objects"]["stack_2"].rigid_body.friction = 0.5        # Bullet's value: sqrt of the material
         bpy.data.objects.remove(built["objects"]["vase"])
         write_back(model, {str(folder)!r})
         print("RESULT " + json.dumps(dict(same=same)))
@@ -278,7 +278,7 @@ def test_write_back_artist_edits(room, tmp_path):
     assert box.pose.location == pytest.approx([1.5, 1.0, 0.0], abs=1e-5)   # origin, not the centre of mass
     assert box.pose.rotation == pytest.approx([np.cos(np.radians(15)), 0, 0, np.sin(np.radians(15))], abs=1e-6)
     assert new.object_by_id("cabinet").mass == pytest.approx(75.0)
-    assert new.object_by_id("stack_2").friction == pytest.approx(0.25)
+    assert new.object_by_id("stack_2").friction == pytest.approx(0.25)       # the material value
     # untouched objects keep their exact values (no float32 round-off written back)
     old_orn = next(o for o in old["objects"] if o["id"] == "ornament")
     assert new.object_by_id("ornament").to_dict() == old_orn

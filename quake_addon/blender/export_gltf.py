@@ -26,7 +26,9 @@ reads):
   meshes are appended to the binary chunk (positions + indices), referenced
   by the shapes only.
 * friction and restitution travel in each body node's ``extras``
-  (``quake_friction``, ``quake_restitution``; OMI has no material yet).
+  (``quake_friction``, ``quake_restitution``; OMI has no material yet):
+  the material values (docs/scene_model.md: a contact's coefficient is the
+  geometric mean of its two bodies' values), not Bullet's sqrt of them.
 
 Coordinates: glTF is Y up; scene (x, y, z) -> glTF (x, z, -y), the
 exporter's own mapping, applied to part offsets, rotations and box sizes
@@ -42,6 +44,7 @@ import bpy
 import numpy as np
 
 from ..atomic import atomic_path
+from ..scene_model.contact import material_friction
 
 GLB_MAGIC = 0x46546C67
 CHUNK_JSON = 0x4E4F534A
@@ -208,7 +211,7 @@ def add_physics_extensions(doc: dict, binary: bytes, *, scene=None, extras: dict
         else:
             motion = {"type": "static"}
         node.setdefault("extensions", {})[OMI_BODY] = {"motion": motion}
-        node.setdefault("extras", {}).update(quake_id=ob["quake_id"], quake_friction=float(rb.friction),
+        node.setdefault("extras", {}).update(quake_id=ob["quake_id"], quake_friction=material_friction(rb.friction),
                                              quake_restitution=float(rb.restitution))
         parts = sorted((c for c in ob.children if c.get("quake_role") == "part" and c.rigid_body is not None),
                        key=lambda c: int(c.get("quake_part", 0)))
@@ -221,7 +224,7 @@ def add_physics_extensions(doc: dict, binary: bytes, *, scene=None, extras: dict
         children = []
         for part in room_parts:
             children.append(b.node(_shape_for_part(b, part)))   # room colliders are in the room frame
-        friction = float(room_parts[0].rigid_body.friction)
+        friction = material_friction(room_parts[0].rigid_body.friction)
         restitution = float(room_parts[0].rigid_body.restitution)
         room = b.node({"name": ROOM_BODY_NAME, "children": children,
                        "extensions": {OMI_BODY: {"motion": {"type": "static"}}},

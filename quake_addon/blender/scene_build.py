@@ -39,9 +39,11 @@ Parameters chosen on purpose:
   and damps nothing that matters for toppling.
 * ``use_deactivation`` off: a sleeping body ignores a sudden change of
   gravity and would never feel the quake (blender-facts.md).
-* friction / restitution are the scene model's per-body values; Bullet
-  combines two bodies as the PRODUCT of their values (object 0.5 on a room
-  of 0.8 gives a contact coefficient of 0.4).
+* friction: Bullet multiplies two bodies' values, so each body gets
+  sqrt(mu) of its material value mu and a contact gets sqrt(mu_a mu_b), the
+  pair rule of docs/scene_model.md (:mod:`quake_addon.scene_model.contact`);
+  the material value is also kept as the custom property ``quake_friction``.
+  Restitution is the scene model's value (Bullet: the product).
 
 Every object created carries custom properties: ``quake_role`` ("object",
 "part", "room_collider", "room_shell", "light", "camera") and ``quake_id``
@@ -59,6 +61,7 @@ import numpy as np
 from ..scene_model import (
     BoxCollider, SceneModel, read_mesh_data, resolve_inside, save_scene_model,
 )
+from ..scene_model.contact import engine_friction, material_friction
 from ..geometry import quat_to_matrix, yaw_of
 
 COLLISION_MARGIN_M = 0.002
@@ -275,7 +278,8 @@ def build_scene(model: SceneModel, folder, *, camera: bool = True, reset: bool =
         ob["quake_box_size"] = [float(x) for x in box.size]
         _link(ob, cols["Colliders"])
         rb = _rigid_body(ob, rbc, body_type="PASSIVE", shape="BOX")
-        rb.friction = room.friction
+        rb.friction = engine_friction(room.friction)
+        ob["quake_friction"] = float(room.friction)
         rb.restitution = room.restitution
         room_colliders.append(ob)
 
@@ -294,7 +298,8 @@ def build_scene(model: SceneModel, folder, *, camera: bool = True, reset: bool =
         _link(ob, cols["Objects"])
         rb = _rigid_body(ob, rbc, body_type="PASSIVE" if so.fixed else "ACTIVE", shape="COMPOUND")
         rb.mass = so.effective_mass
-        rb.friction = so.friction
+        rb.friction = engine_friction(so.friction)
+        ob["quake_friction"] = float(so.friction)
         rb.restitution = so.restitution
         children = []
         for k, part in enumerate(so.colliders):
@@ -321,7 +326,7 @@ def build_scene(model: SceneModel, folder, *, camera: bool = True, reset: bool =
                 ch["quake_box_size"] = [float(x) for x in part.size]   # exact, the mesh is float32
             _link(ch, cols["Colliders"])
             crb = _rigid_body(ch, rbc, body_type=rb.type, shape=shape)
-            crb.friction, crb.restitution = so.friction, so.restitution
+            crb.friction, crb.restitution = engine_friction(so.friction), so.restitution
             children.append(ch)
         objects[so.id], parts[so.id], coms[so.id] = ob, children, com
         if not so.fixed:
@@ -422,8 +427,8 @@ def write_back(model: SceneModel, folder, *, save: bool = True) -> SceneModel:
         if rb is not None:
             if _changed(rb.mass, so.effective_mass):
                 so.mass = float(rb.mass)
-            if _changed(rb.friction, so.friction):
-                so.friction = float(rb.friction)
+            if _changed(material_friction(rb.friction), so.friction):
+                so.friction = material_friction(rb.friction)
             if _changed(rb.restitution, so.restitution):
                 so.restitution = float(rb.restitution)
             so.fixed = rb.type == "PASSIVE"

@@ -20,3 +20,4 @@ from .io import (  # noqa: F401
     scene_json_path, write_mesh, read_mesh, read_mesh_data, write_texture,
 )
 from .shell import extruded_shell_mesh, room_box_colliders  # noqa: F401
+from .contact import engine_friction, material_friction, pair_friction  # noqa: F401
