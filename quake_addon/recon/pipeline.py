@@ -301,6 +301,33 @@ def _room_stages_in_process(inputs, poses, polygon, height: float, lights, shell
                         stderr_progress if loud else None)
 
 
+#: thread pools of the second process (OpenBLAS, OpenMP): it shares the machine with this process,
+#: whose own pools use every core; spinning pools of two processes on the same cores waste time
+SECOND_PROCESS_THREADS = 1
+_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+class _one_thread_environment:
+    """Within the block, the thread-count variables a spawned process reads at its start are
+    ``threads`` (unless ``None``); afterwards they are as before."""
+
+    def __init__(self, threads: int | None):
+        self.threads, self.saved = threads, {}
+
+    def __enter__(self):
+        if self.threads is not None:
+            self.saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
+            os.environ.update({k: str(self.threads) for k in _THREAD_VARIABLES})
+        return self
+
+    def __exit__(self, *exc):
+        for k, v in self.saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 class _RoomStagesJob:
     """The lights and the shell (:func:`_room_stages`), in a second process while this one makes
     the objects when ``beside`` (``ReconParams.second_process``): given the alignment and the
@@ -319,7 +346,8 @@ class _RoomStagesJob:
             from concurrent.futures import ProcessPoolExecutor
             try:
                 self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-                self._future = self._pool.submit(_room_stages_in_process, inputs, *self._args, loud)
+                with _one_thread_environment(SECOND_PROCESS_THREADS):      # the process starts on submit
+                    self._future = self._pool.submit(_room_stages_in_process, inputs, *self._args, loud)
                 say(f"{' and '.join(n for n, p in (('lights', lights), ('shell', shell)) if p is not None)}: "
                     "in a second process while the objects are made")
             except OSError as e:                        # no process to be had: do it here
