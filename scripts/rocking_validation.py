@@ -3,7 +3,8 @@ tests/test_physics_validation.py).  Prints, per one-sine pulse frequency, Housne
 overturning amplitude (quake_addon.seismic.rocking_block) and the smallest one of the runtime
 (``run_build``: the inertial-force path, 60 fps x 2 substeps, a 0.3 x 0.5 x 1.8 m block of
 friction 1 on a floor of friction 1, restitution 0), found on a grid of ``--step`` (fraction of
-Housner's value) from ``--from`` to ``--to``, and writes ``rocking.json`` and ``rocking.png``.
+Housner's value) from ``--from`` to ``--to`` (then steps of 0.1 up to ``--max`` when nothing
+toppled on it), and writes ``rocking.json`` and ``rocking.png``.
 
     .venv/bin/python scripts/rocking_validation.py [--freqs 0.5,1,2,4] [--out out/rocking]
 """
@@ -56,6 +57,8 @@ def main(argv=None) -> int:
     ap.add_argument("--from", dest="lo", type=float, default=0.80)
     ap.add_argument("--to", dest="hi", type=float, default=1.20)
     ap.add_argument("--step", type=float, default=0.025)
+    ap.add_argument("--max", type=float, default=2.0, help="coarse steps of 0.1 up to this factor when "
+                    "nothing topples on the fine grid")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "rocking")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
@@ -68,12 +71,18 @@ def main(argv=None) -> int:
         bf.build_block_model(scene, BLOCK, floor_friction=1.0, block_friction=1.0)
         for f in (float(x) for x in a.freqs.split(",")):
             ref = minimum_overturning_g(f, b, h, top=12.0 if f >= 4 else 2.5, steps=1200 if f >= 4 else 300)
-            cases = {f"x{k:g}": (scene, bf.sine_pulse_motion(work / f"p{f:g}_{k:g}.npz", k * ref * G, f))
-                     for k in factors}
-            top = bullet_toppled(cases, work)
-            first = next((k for k in factors if top[f"x{k:g}"]), None)
+            tried, top, first = [], {}, None
+            # the fine grid, then (when nothing toppled on it) coarser steps up to --max
+            for grid in (factors, np.round(np.arange(a.hi + 0.1, a.max + 1e-9, 0.1), 4)):
+                cases = {f"x{k:g}": (scene, bf.sine_pulse_motion(work / f"p{f:g}_{k:g}.npz", k * ref * G, f))
+                         for k in grid}
+                top.update(bullet_toppled(cases, work))
+                tried.extend(grid)
+                first = next((k for k in tried if top[f"x{k:g}"]), None)
+                if first is not None:
+                    break
             rows.append({"frequency_hz": f, "housner_g": ref, "runtime_g": None if first is None else first * ref,
-                         "ratio": first, "toppled": {str(k): top[f"x{k:g}"] for k in factors}})
+                         "ratio": first, "toppled": {str(k): top[f"x{k:g}"] for k in tried}})
             print(f"{f:4g} Hz: Housner {ref:.3f} g, runtime {'-' if first is None else f'{first * ref:.3f} g'} "
                   f"({'-' if first is None else f'{first:.3f}'} x)", flush=True)
     (a.out / "rocking.json").write_text(json.dumps({"block_m": BLOCK, "rows": rows}, indent=1))
