@@ -19,6 +19,7 @@ import pytest
 
 from conftest import ROOT
 from quake_addon.recon import evaluation
+from quake_addon.recon.inputs import ReconError
 from quake_addon.recon.pipeline import ReconParams, reconstruct
 from quake_addon.scene_model import load_scene_model, read_mesh, read_mesh_data
 from recon_fixtures import recon_clouds
@@ -243,6 +244,27 @@ def test_a_second_process_that_breaks_leaves_the_shell_to_this_one(tiny3, recon,
     assert any("second process failed" in line for line in lines)
     a = json.loads((recon[0] / "scene.json").read_text())["room"]["shell_texture"]
     assert (recon[0] / a).read_bytes() == (out / a).read_bytes()
+
+
+def test_an_error_in_the_objects_stage_stops_the_second_process(tiny3, recon, tmp_path, monkeypatch):
+    import multiprocessing
+
+    import quake_addon.recon.pipeline as pipeline
+
+    def broken(*args, **kwargs):
+        raise ReconError("objects: a broken patch")
+
+    monkeypatch.setattr(pipeline, "_objects_stage", broken)
+    out = tmp_path / "scene"
+    shutil.copytree(recon[0], out)
+    for stage in ("lights", "shell", "objects"):
+        (out / "recon" / f"{stage}.json").unlink()
+    lines = []
+    with pytest.raises(ReconError, match="broken patch"):
+        reconstruct([tiny3[1]], out, progress=lines.append)
+    assert any("in a second process" in line for line in lines)
+    assert not multiprocessing.active_children()            # not left running to the end of its work
+    assert not (out / "recon" / "shell.json").exists()
 
 
 def test_until_align_writes_no_scene(tiny3, tmp_path):

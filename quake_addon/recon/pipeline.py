@@ -365,6 +365,14 @@ class _RoomStagesJob:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
+    def abandon(self) -> None:
+        """Stop the second process now (this process failed; its work is not wanted)."""
+        if self._pool is not None:
+            for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
+                proc.terminate()
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool, self._future = None, None
+
     def result(self) -> dict:
         """``{stage: (result, its own seconds)}`` for the stages asked for."""
         if self._future is not None:
@@ -381,6 +389,28 @@ class _RoomStagesJob:
                 self._future = None
                 self._shutdown()
         return self._done
+
+
+def _objects(out: Path, frame: RoomFrame, params: ReconParams, align: AlignmentResult, scans, cache,
+             summary: dict, say, shown, k_frame: str, k_align: str) -> dict:
+    """The objects stage (3.3.5-3.3.8), reused when its key matches."""
+    t0 = time.perf_counter()
+    k_obj = _key("objects", RECON_VERSION, dataclasses.asdict(params.patches), dataclasses.asdict(params.linking),
+                 dataclasses.asdict(params.objects), dataclasses.asdict(params.seating), k_frame, k_align)
+    cached = cache.get("objects", k_obj)
+    if cached is not None and (out / cached["folder"]).is_dir():
+        objects = cached
+        say(f"objects: unchanged, reusing {out / cached['folder']}")
+    else:
+        cached = None
+        objects = _objects_stage(out, k_obj, scans, [frame.room_from_aligned @ W for W in align.poses],
+                                 frame, params, say, shown)
+        cache.put("objects", k_obj, objects)
+    summary["stages"]["objects"] = {"reused": cached is not None, "seconds": round(time.perf_counter() - t0, 3),
+                                    "metrics": {"objects": len(objects["objects"]),
+                                                **{f"{k}_s": v.get("seconds") for k, v in
+                                                   objects["metrics"].items()}}}
+    return objects
 
 
 # ---------------------------------------------------------------------------------- the stages
@@ -486,23 +516,13 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
 
         stage_metrics: dict = {}
         objects = None
-        if frame is not None and STAGES.index(until) >= STAGES.index("objects"):
-            t0 = time.perf_counter()
-            k_obj = _key("objects", RECON_VERSION, dataclasses.asdict(params.patches), dataclasses.asdict(params.linking),
-                         dataclasses.asdict(params.objects), dataclasses.asdict(params.seating), k_frame, k_align)
-            cached = cache.get("objects", k_obj)
-            if cached is not None and (out / cached["folder"]).is_dir():
-                objects = cached
-                say(f"objects: unchanged, reusing {out / cached['folder']}")
-            else:
-                cached = None
-                objects = _objects_stage(out, k_obj, scans, [frame.room_from_aligned @ W for W in align.poses],
-                                         frame, params, say, shown)
-                cache.put("objects", k_obj, objects)
-            summary["stages"]["objects"] = {"reused": cached is not None, "seconds": round(time.perf_counter() - t0, 3),
-                                            "metrics": {"objects": len(objects["objects"]),
-                                                        **{f"{k}_s": v.get("seconds") for k, v in
-                                                           objects["metrics"].items()}}}
+        try:
+            if frame is not None and STAGES.index(until) >= STAGES.index("objects"):
+                objects = _objects(out, frame, params, align, scans, cache, summary, say, shown, k_frame, k_align)
+        except BaseException:
+            if room_job is not None:            # an error here: the lights and shell are not wanted
+                room_job.abandon()
+            raise
         if room_job is not None:
             done = room_job.result()
             where = {"in_second_process": room_job.beside}
