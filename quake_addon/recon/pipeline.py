@@ -29,6 +29,7 @@ Plots (``OUT/plots/``): see :mod:`.plots` and :func:`.ceiling_lights.plot_lights
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import fcntl
 import hashlib
@@ -307,21 +308,16 @@ SECOND_PROCESS_THREADS = 1
 _THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-class _one_thread_environment:
+@contextlib.contextmanager
+def _thread_environment(threads: int | None):
     """Within the block, the thread-count variables a spawned process reads at its start are
     ``threads`` (unless ``None``); afterwards they are as before."""
-
-    def __init__(self, threads: int | None):
-        self.threads, self.saved = threads, {}
-
-    def __enter__(self):
-        if self.threads is not None:
-            self.saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
-            os.environ.update({k: str(self.threads) for k in _THREAD_VARIABLES})
-        return self
-
-    def __exit__(self, *exc):
-        for k, v in self.saved.items():
+    saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES} if threads is not None else {}
+    os.environ.update({k: str(threads) for k in saved})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
@@ -346,7 +342,7 @@ class _RoomStagesJob:
             from concurrent.futures import ProcessPoolExecutor
             try:
                 self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-                with _one_thread_environment(SECOND_PROCESS_THREADS):      # the process starts on submit
+                with _thread_environment(SECOND_PROCESS_THREADS):      # the process starts on submit
                     self._future = self._pool.submit(_room_stages_in_process, inputs, *self._args, loud)
                 say(f"{' and '.join(n for n, p in (('lights', lights), ('shell', shell)) if p is not None)}: "
                     "in a second process while the objects are made")
@@ -370,8 +366,8 @@ class _RoomStagesJob:
         if self._pool is not None:
             for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
                 proc.terminate()
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool, self._future = None, None
+        self._future = None
+        self._shutdown()
 
     def result(self) -> dict:
         """``{stage: (result, its own seconds)}`` for the stages asked for."""

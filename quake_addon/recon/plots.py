@@ -178,21 +178,21 @@ def plot_objects(objects, background, path) -> None:
     plt, fig = _figure(14, 6)
     cmap = plt.get_cmap("tab20")
     bg = np.asarray(background, dtype=float)
+    parts = [a for a in [bg] + [o.points for o in objects] if len(a)]
+    lo = np.min([a.min(axis=0) for a in parts], axis=0) if parts else np.zeros(3)
+    hi = np.max([a.max(axis=0) for a in parts], axis=0) if parts else np.ones(3)
+    pts = np.vstack([o.points for o in objects]) if objects else np.zeros((0, 3))
+    colour = (np.vstack([np.tile(cmap(n % 20)[:3], (len(o.points), 1)) for n, o in enumerate(objects)])
+              if objects else np.zeros((0, 3)))
+    cell = 0.02
     for k, (ax, (i, j), title) in enumerate(zip((fig.add_subplot(121), fig.add_subplot(122)),
                                                ((0, 1), (0, 2)), ("from above", "from the side (x-z)"))):
-        everything = np.vstack([bg] + [o.points for o in objects]) if objects else bg
-        extent = None
-        if len(everything):
-            extent = (float(everything[:, i].min()), float(everything[:, i].max()) + 0.02,
-                      float(everything[:, j].min()), float(everything[:, j].max()) + 0.02)
-        _points_image(ax, bg[:, i], bg[:, j], (0.8, 0.8, 0.8), extent=extent)
-        if objects:
-            p = np.vstack([o.points for o in objects])
-            colour = np.vstack([np.tile(cmap(n % 20)[:3], (len(o.points), 1)) for n, o in enumerate(objects)])
-            _points_image(ax, p[:, i], p[:, j], colour, extent=extent, categorical=True)
-        for n, o in enumerate(objects):
-            c = np.median(o.points, axis=0)
-            if k == 0:
+        extent = (float(lo[i]), float(hi[i]) + cell, float(lo[j]), float(hi[j]) + cell)   # one grid, both layers
+        _points_image(ax, bg[:, i], bg[:, j], (0.8, 0.8, 0.8), cell_m=cell, extent=extent)
+        _points_image(ax, pts[:, i], pts[:, j], colour, cell_m=cell, extent=extent, categorical=True)
+        if k == 0:
+            for o in objects:
+                c = np.median(o.points, axis=0)
                 ax.annotate(o.id.replace("object_", ""), (c[i], c[j]), fontsize=7, ha="center",
                             bbox=dict(boxstyle="round,pad=0.1", fc="white", alpha=0.7, lw=0))
         ax.set_aspect("equal")
