@@ -343,6 +343,40 @@ def cmd_build(args) -> int:
     return run_cli(args, prog="quake build")
 
 
+def hazard_options(args):
+    """:class:`~quake_addon.hazard.plan.SweepOptions` from the ``quake hazard`` options."""
+    import dataclasses
+    from .hazard.plan import SweepOptions
+    building, storey = building_from_args(args)
+    axes = tuple(a.strip().upper() for a in args.axes.split(",")) if args.axes else None
+    return SweepOptions(duration_s=args.duration, window_s=args.window, fps=args.fps, substeps=args.substeps,
+                        iterations=args.iterations, settle_s=args.settle, stability_s=args.stability,
+                        repeats=args.repeats, seed=args.seed, record_format=args.fmt, axes=axes,
+                        kiknet_sensor=args.kiknet_sensor,
+                        building=dataclasses.asdict(building) if building is not None else None, storey=storey)
+
+
+def cmd_hazard(args) -> int:
+    from .hazard.pipeline import run_hazard
+    from .hazard.plan import parse_intensities
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    options = hazard_options(args)
+    options.validate()
+    summary = run_hazard(args.scene, args.records, parse_intensities(args.intensities), options, args.out,
+                         scheduler=args.scheduler, workers=args.workers, serial=args.serial,
+                         mitigation=not args.no_mitigation, pdf=not args.no_pdf, title=args.title, progress=_log)
+    risky = [o for o in summary["objects"] if o["onset"] is not None and o["onset"] < 6.5]
+    human = (f"wrote {args.out}: {summary['runs']} runs ({summary['sweep']['computed']} computed, "
+             f"{summary['sweep']['cached']} cached); {len(risky)} of {len(summary['objects'])} objects slide, topple "
+             f"or fall up to 6+; {len(summary['safe']['places'])} safe place(s); open "
+             f"{summary['files']['html']}" + (f" or {summary['files']['pdf']}" if summary['files']['pdf'] else ""))
+    _emit(args, {k: summary[k] for k in ("files", "runs", "sweep", "safe", "mitigation", "wall_s")} |
+          {"objects": [{k: o[k] for k in ("id", "name", "risk", "onset", "onset_class", "mitigate")}
+                       for o in summary["objects"]]}, human)
+    return 0
+
+
 def cmd_demo(args) -> int:
     from .demo import run_demo
     # Blender prints render and exporter messages on file descriptor 1: keep stdout for our result
@@ -459,6 +493,44 @@ def build_parser() -> argparse.ArgumentParser:
                                      "stereo frames, glTF (thesis 3.6)")
     add_build_arguments(s)
     s.set_defaults(func=cmd_build)
+
+    from .hazard.plan import DEFAULT_INTENSITIES
+    s = sub.add_parser("hazard", help="fragility sweep of a scene model over records and intensities on Dask "
+                                      "distributed -> per-object fragility curves, safe places, hazard.html/.pdf")
+    s.add_argument("scene", metavar="SCENE", help="scene-model folder (reconstructed or from `quake world`)")
+    s.add_argument("--records", nargs="+", required=True, metavar="R",
+                   help="earthquake records, one run set each: a file (JMA CSV, K-NET/KiK-net file, CSV), a "
+                        "K-NET/KiK-net stem, or the files of one record joined with ',' (PEER AT2 components)")
+    s.add_argument("--intensities", default=DEFAULT_INTENSITIES,
+                   help="JMA intensities: START:STOP:STEP, stop included (default %(default)s), or a list "
+                        "like 5,5.5,6- (classes aim at their middle)")
+    s.add_argument("--repeats", type=int, default=1,
+                   help="runs per record and intensity, each from another direction (azimuth; default 1)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the repeats' azimuths (default 0)")
+    s.add_argument("--out", required=True, metavar="HAZARD", help="output folder (runs cache, sheet, JSON)")
+    s.add_argument("--scheduler", metavar="tcp://HOST:8786",
+                   help="a running Dask scheduler (`dask scheduler`, `dask worker ADDRESS --nthreads 1`); "
+                        "default: a LocalCluster on this machine")
+    s.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: one per core)")
+    s.add_argument("--serial", action="store_true", help="no Dask: the runs one after another (for comparison)")
+    s.add_argument("--duration", type=float, default=20.0,
+                   help="seconds of the strongest shaking per run (default %(default)s)")
+    s.add_argument("--window", type=float, default=None, help="record window, s (default: --duration)")
+    s.add_argument("--format", dest="fmt", choices=["knet", "kiknet", "jma-csv", "peer-at2", "csv"],
+                   help="force the record format")
+    s.add_argument("--axes", help="component of each file of a one-component record (AT2), e.g. NS,EW,UD")
+    s.add_argument("--kiknet-sensor", choices=["surface", "borehole"], default="surface")
+    s.add_argument("--fps", type=int, default=60, help="simulation frame rate (default %(default)s)")
+    s.add_argument("--substeps", type=int, default=2, help="physics substeps per frame (default %(default)s)")
+    s.add_argument("--iterations", type=int, default=100, help="solver iterations (default %(default)s)")
+    s.add_argument("--settle", type=float, default=2.0, help="settling time before the shake, s")
+    s.add_argument("--stability", type=float, default=10.0, help="rest-check time before the shake, s")
+    s.add_argument("--no-mitigation", action="store_true", help="skip the rerun with the advised objects fixed")
+    s.add_argument("--no-pdf", action="store_true", help="write hazard.html only (no Chromium needed)")
+    s.add_argument("--title", help="the room's name on the sheet (default: the scene folder's name)")
+    s.add_argument("--json", action="store_true")
+    add_building_args(s)
+    s.set_defaults(func=cmd_hazard)
 
     s = sub.add_parser("demo", help="run the main job on the bundled samples, writing plots and a report")
     s.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")

@@ -12,6 +12,7 @@ DEBIAN_PACKAGES=(
   libegl1 libegl-mesa0 libgl1 libglx0 libopengl0 libgl1-mesa-dri   # bpy: GL/EGL (EEVEE on llvmpipe)
   libx11-6 libxext6 libxi6 libxrender1 libxfixes3 libxxf86vm1 libxkbcommon0 libsm6 libice6  # bpy's X libs
   libfontconfig1 libfreetype6 libgomp1
+  chromium fonts-dejavu-core          # quake hazard prints hazard.pdf with Debian's Chromium (through Playwright)
 )
 
 missing=()
@@ -55,7 +56,7 @@ mv .venv.partial .venv
 # venv scripts carry absolute paths: fix the shebangs and activate after the move.
 sed -i "s#$(pwd)/.venv.partial#$(pwd)/.venv#g" .venv/bin/* 2>/dev/null || true
 .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
-.venv/bin/python -c "import bpy, numpy, scipy, open3d, cv2, soundfile; import quake_addon" \
+.venv/bin/python -c "import bpy, numpy, scipy, open3d, cv2, soundfile, distributed, playwright; import quake_addon" \
   || { echo "setup: the environment in .venv does not import; see the messages above" >&2; exit 1; }
 echo "$stamp_now" > .venv/.setup-stamp
 install_validator

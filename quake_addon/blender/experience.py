@@ -210,7 +210,7 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
                      axes: list[str] | None = None, kiknet_sensor: str = "surface", azimuth_deg: float = 0.0,
                      taper_s: float = 2.0, settle_s: float = 2.0, stability_s: float = 10.0,
                      lead_in_s: float = 1.0, building=None, storey: int = 1, rebuild: bool = False,
-                     progress=print) -> dict:
+                     physics_only: bool = False, progress=print) -> dict:
     """Scene model + earthquake record -> the experience folder (module docstring); returns the summary.
 
     Args:
@@ -233,6 +233,10 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
             :class:`~quake_addon.seismic.building.BuildingModel`; None: on the ground).
         layout: "side_by_side" or "per_eye" stereo frames.
         rebuild: rebuild even when the folder already holds this build.
+        physics_only: stop after step 2 (motion and simulation: what moved,
+            slid, toppled or fell, ``trajectories.npz``, ``experience.blend``,
+            ``experience.glb``); no viewer, sound or frames.  For sweeps that
+            only need the outcomes (``quake hazard``).
         progress: one message per step (None: silent).
     """
     say = progress or (lambda msg: None)
@@ -245,6 +249,8 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
         raise UsageError(f"--render must be one of {', '.join(RENDERS)}, got {render!r}")
     if not (duration_s and duration_s > 0):
         raise UsageError(f"--duration must be positive, got {duration_s!r}")
+    if physics_only and render != "none":
+        raise UsageError(f"--physics-only builds no viewer to render from: use --render none, not {render!r}")
     from .render import parse_frames
     frame_range = parse_frames(frames) if isinstance(frames, str) else (tuple(frames) if frames else None)
     scene_folder, out_dir = Path(scene_folder), Path(out_dir)
@@ -256,7 +262,7 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
                "rule": rule, "sounds_dir": str(Path(sounds_dir).resolve()), "seed": seed,
                "record_format": record_format, "axes": axes, "kiknet_sensor": kiknet_sensor,
                "azimuth_deg": azimuth_deg, "taper_s": taper_s, "settle_s": settle_s, "stability_s": stability_s,
-               "lead_in_s": lead_in_s, "version": 1,
+               "lead_in_s": lead_in_s, "version": 1, "physics_only": bool(physics_only),
                "building": dataclasses.asdict(building) if building is not None else None, "storey": storey}
     from .. import __version__
     sounds = Path(sounds_dir)
@@ -288,7 +294,7 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
                                 sounds_dir=Path(sounds_dir), seed=seed, record_format=record_format, axes=axes,
                                 kiknet_sensor=kiknet_sensor, azimuth_deg=azimuth_deg, taper_s=taper_s,
                                 settle_s=settle_s, stability_s=stability_s, lead_in_s=lead_in_s,
-                                building=building, storey=storey)
+                                building=building, storey=storey, physics_only=physics_only)
         summary["inputs_sha256"] = fingerprint
         summary["options"] = options
 
@@ -321,8 +327,9 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
 
 def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intensity, duration_s, window_s, fps,
            substeps, iterations, posture, eye_height, rule, sounds_dir: Path, seed, record_format, axes,
-           kiknet_sensor, azimuth_deg, taper_s, settle_s, stability_s, lead_in_s, building=None, storey=1):
-    """Steps 1-4 of the module docstring; returns (summary dict, bpy scene)."""
+           kiknet_sensor, azimuth_deg, taper_s, settle_s, stability_s, lead_in_s, building=None, storey=1,
+           physics_only=False):
+    """Steps 1-4 of the module docstring (1-2 with ``physics_only``); returns (summary dict, bpy scene)."""
     import bpy
     from ..audio.ground_rumble import rumble_from_record
     from ..audio.impacts import RoomGeometry, detect_impacts
@@ -366,6 +373,11 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intens
                         camera=True, reset=True, progress=say)
     wall["build"] = time.perf_counter() - t
     scene = bpy.context.scene
+    summary.setdefault("files", {})["motion"] = str(motion_path)
+    if physics_only:
+        summary["viewer"] = None
+        summary["wall_s"] = wall
+        return summary, scene
     traj = load_trajectories(out_dir / "trajectories.npz")
     times = traj["times"]
     n_frames = len(times)
@@ -498,6 +510,9 @@ def add_build_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--sounds", default=str(DEFAULT_SOUNDS), metavar="DIR", help="collision sound sources")
     p.add_argument("--seed", type=int, default=0, help="seed of the sound rule's random choices")
     p.add_argument("--rebuild", action="store_true", help="rebuild even if EXPERIENCE holds this build")
+    p.add_argument("--physics-only", action="store_true",
+                   help="stop after the simulation (outcomes, trajectories, .blend, .glb): no viewer, sound or "
+                        "frames; what sweeps such as `quake hazard` need")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     from ..cli import add_building_args
     add_building_args(p)
@@ -524,7 +539,7 @@ def run_args(args, progress=None) -> dict:
         rule=args.rule, sounds_dir=args.sounds, seed=args.seed, layout=args.layout, record_format=args.fmt,
         axes=axes, kiknet_sensor=args.kiknet_sensor, azimuth_deg=args.azimuth, taper_s=args.taper,
         settle_s=args.settle, stability_s=args.stability, lead_in_s=args.lead_in, building=building,
-        storey=storey, rebuild=args.rebuild, progress=progress)
+        storey=storey, rebuild=args.rebuild, physics_only=args.physics_only, progress=progress)
 
 
 def json_payload(summary: dict) -> dict:
@@ -583,6 +598,12 @@ def run_cli(args, prog: str = "quake build") -> int:
             sys.stdout.write(json.dumps(json_safe(json_payload(summary)), ensure_ascii=False, allow_nan=False) + "\n")
         else:
             r = summary.get("render") or {}
+            if summary.get("viewer") is None:    # --physics-only
+                c = summary.get("counts") or {}
+                sys.stdout.write(f"wrote {args.out}: simulation only; {c.get('moved')} moved, {c.get('slid')} slid, "
+                                 f"{c.get('toppled')} toppled, {c.get('fell')} fell of {c.get('dynamic')} dynamic\n")
+                sys.stdout.flush()
+                return code
             pos = ", ".join(f"{x:.2f}" for x in summary["viewer"]["position"])
             sys.stdout.write(f"wrote {args.out}: {summary.get('impacts')} impacts, {summary.get('sounds_played')} "
                              f"sounds ({summary.get('sound_rule')} rule), viewer at ({pos}) m, render "

@@ -55,6 +55,26 @@ CLASS_BOUNDS = (
     (65, "7", "7"),
 )
 CLASS_NAMES = tuple(c[1] for c in CLASS_BOUNDS)
+#: What people notice indoors at each class, in JMA's own English wording ("Tables explaining the JMA
+#: Seismic Intensity Scale", Japan Meteorological Agency, 2009 revision: human perception and behaviour,
+#: indoor situation), for the pages people read (the hazard sheet) next to the numbers.
+JMA_INDOOR_WORDING = {
+    "0": "Imperceptible to people, but recorded by seismometers.",
+    "1": "Felt slightly by some people keeping quiet in buildings.",
+    "2": "Felt by many people keeping quiet in buildings. Hanging objects such as lamps swing slightly.",
+    "3": "Felt by most people in buildings. Dishes in cupboards may rattle occasionally.",
+    "4": "Most people are startled. Hanging objects such as lamps swing significantly, and dishes in "
+         "cupboards rattle. Unstable ornaments may fall.",
+    "5-": "Many people are frightened and feel the need to hold onto something stable. Dishes in cupboards "
+          "and items on bookshelves may fall. Unsecured furniture may move.",
+    "5+": "Many people find it difficult to walk without holding onto something stable. Dishes in cupboards "
+          "and items on bookshelves are more likely to fall. Unsecured furniture may occasionally topple over.",
+    "6-": "It is difficult to remain standing. Many unsecured furniture items may move and may topple over. "
+          "Doors may become wedged shut.",
+    "6+": "It is impossible to remain standing or move without crawling. People may be thrown through the air. "
+          "Most unsecured furniture items move and are more likely to topple over.",
+    "7": "Most unsecured furniture items move and topple over, or may even be thrown through the air.",
+}
 _JAPANESE_TO_CLASS = {c[2]: c[1] for c in CLASS_BOUNDS}
 _JAPANESE_TO_CLASS.update({"5弱": "5-", "5強": "5+", "6弱": "6-", "6強": "6+",
                            "5 lower": "5-", "5 upper": "5+", "6 lower": "6-", "6 upper": "6+"})
