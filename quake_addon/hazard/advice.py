@@ -67,10 +67,14 @@ def _onset(fit: dict, lowest: float) -> float | None:
     return fit.get("onset")
 
 
+def distance_words(metres: float) -> str:
+    return f"{100 * metres:.0f} cm" if metres < 1.0 else f"{metres:.1f} m"
+
+
 def _move_words(move: dict) -> str:
     at = move.get("intensity")
     where = f" at {at:.1f}" if move.get("above_design") and at is not None else ""
-    return f"up to {move['m']:.1f} m{where}"
+    return f"up to {distance_words(move['m'])}{where}"
 
 
 def object_advice(shape: Shape, fragility: dict, move: dict, lowest_intensity: float,

@@ -72,7 +72,7 @@ def _store(cache_dir: Path, spec: RunSpec, result: dict, results: dict) -> None:
 
 
 def run_sweep(runs: list[RunSpec], bundle: Bundle, options: SweepOptions, cache_dir, *, scheduler: str | None = None,
-              workers: int | None = None, serial: bool = False, progress=print) -> dict:
+              workers: int | None = None, serial: bool = False, client=None, progress=print) -> dict:
     """Results of every run, by key, from the cache or computed (module docstring).
 
     Args:
@@ -82,6 +82,7 @@ def run_sweep(runs: list[RunSpec], bundle: Bundle, options: SweepOptions, cache_
         workers: LocalCluster workers (default: the cores; at most the runs to do).
         serial: no Dask, the runs one after another in this process's children
             (the reference a distributed run must equal).
+        client: a ``distributed.Client`` to use (kept open) instead of making one.
         progress: one message per finished run (None: silent).
 
     Returns {"results": {key: result}, "computed": n, "cached": n, "failed": [messages], "workers": n,
@@ -116,7 +117,7 @@ def run_sweep(runs: list[RunSpec], bundle: Bundle, options: SweepOptions, cache_
             prog.one(spec, res, "")
     elif todo:
         info = _run_on_dask(todo, bundle, options, cache_dir, results, failed, prog, scheduler=scheduler,
-                            workers=workers)
+                            workers=workers, client=client)
     return {"results": results, "computed": len(results) - n_cached, "cached": n_cached, "failed": failed,
             "wall_s": time.perf_counter() - t0, **info}
 
@@ -130,13 +131,15 @@ def _retrying(spec, bundle, options):
                 raise
 
 
-def _run_on_dask(todo, bundle, options, cache_dir, results, failed, prog, *, scheduler, workers) -> dict:
+def _run_on_dask(todo, bundle, options, cache_dir, results, failed, prog, *, scheduler, workers, client=None) -> dict:
     try:
         from distributed import Client, LocalCluster, as_completed
     except ImportError as exc:        # pragma: no cover - the lock file installs it
         raise QuakeError(f"Dask distributed is not installed ({exc}); run bash scripts/setup.sh") from None
-    cluster = None
-    if scheduler:
+    cluster, own_client = None, client is None
+    if client is not None:
+        engine = "client"
+    elif scheduler:
         if not str(scheduler).startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
             raise UsageError(f"--scheduler must be an address like tcp://HOST:8786, got {scheduler!r}")
         try:
@@ -171,7 +174,8 @@ def _run_on_dask(todo, bundle, options, cache_dir, results, failed, prog, *, sch
             prog.one(spec, res, "")
         return {"engine": engine, "workers": n_workers}
     finally:
-        client.close()
+        if own_client:
+            client.close()
         if cluster is not None:
             cluster.close()
 

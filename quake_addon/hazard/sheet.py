@@ -39,7 +39,7 @@ def _plt():
 
 def _save(fig, path: Path) -> None:
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=130, format="png")
+        fig.savefig(tmp, dpi=130, format="png", bbox_inches="tight", pad_inches=0.05)
     _plt().close(fig)
 
 
@@ -115,9 +115,9 @@ def plot_fragility(objects: list[dict], path: Path) -> None:
     """Fragility curves (slide, topple, fall) of each object with the fraction of runs at each intensity."""
     plt = _plt()
     n = max(1, len(objects))
-    cols = min(3, n)
+    cols = min(3 if n <= 6 else 4 if n <= 12 else 5, n)
     rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(2.5 * cols + 0.4, 1.9 * rows + 0.6), squeeze=False, sharex=True,
+    fig, axes = plt.subplots(rows, cols, figsize=(2.5 * cols + 0.4, 1.6 * rows + 0.6), squeeze=False, sharex=True,
                              sharey=True)
     targets = sorted({p["target"] for o in objects for p in o["fragility"]["slide"]["points"]}) or [4.0, 7.0]
     xs = np.linspace(min(targets) - 0.25, max(targets) + 0.25, 200)
@@ -170,19 +170,38 @@ def _what_happens(o: dict) -> str:
     return "; ".join(parts) or "stays in place in every run"
 
 
+def _needs_row(o: dict) -> bool:
+    return o["onset"] is not None
+
+
 def _object_rows(objects: list[dict]) -> str:
+    """Rows of the objects that move, grouped by the class from which they matter, JMA's words in each group."""
     rows = []
+    order = {c: k for k, c in enumerate(("0", "1", "2", "3") + SHEET_CLASSES)}
+    groups: dict = {}
     for o in objects:
-        adv = "".join(f"<li>{_esc(a['text'])}" + (f" <span class='from'>from {_esc(_class_phrase(a['from_class']))}"
-                                                 "</span>" if a["from_class"] else "") + "</li>"
-                      for a in o["advice"])
-        wording = JMA_INDOOR_WORDING.get(o["onset_class"] or "", "")
-        start = (f"<b>{_esc(_class_phrase(o['onset_class']))}</b><br><span class='jma'>JMA: “{_esc(wording)}”</span>"
-                 if o["onset_class"] else "—")
-        rows.append(f"<tr><td class='num' style='background:{_colour(o)}'>{o['number']}</td>"
-                    f"<td><b>{_esc(o['name'])}</b><br><span class='small'>{_esc(o['shape_words'])}</span></td>"
-                    f"<td>{_esc(_what_happens(o))}</td><td>{start}</td><td><ul>{adv}</ul></td></tr>")
+        if _needs_row(o):
+            groups.setdefault(o["onset_class"], []).append(o)
+    for cls in sorted(groups, key=lambda c: order.get(c, 99)):
+        rows.append(f"<tr class='cls'><td colspan='4' style='border-left: 6mm solid {CLASS_COLOURS.get(cls, '#ddd')}'>"
+                    f"<b>From intensity {_esc(_class_phrase(cls))}</b> <span class='jma'>JMA: "
+                    f"“{_esc(JMA_INDOOR_WORDING.get(cls, ''))}”</span></td></tr>")
+        for o in groups[cls]:
+            adv = "".join(f"<li>{_esc(a['text'])}" + (f" <span class='from'>from {_esc(_class_phrase(a['from_class']))}"
+                                                     "</span>" if a["from_class"] else "") + "</li>"
+                          for a in o["advice"])
+            rows.append(f"<tr><td class='num' style='background:{_colour(o)}'>{o['number']}</td>"
+                        f"<td><b>{_esc(o['name'])}</b><br><span class='small'>{_esc(o['shape_words'])}</span></td>"
+                        f"<td>{_esc(_what_happens(o))}</td><td><ul>{adv}</ul></td></tr>")
     return "".join(rows)
+
+
+def _calm_words(objects: list[dict]) -> str:
+    calm = [o for o in objects if not _needs_row(o)]
+    if not calm:
+        return ""
+    return ("<p>Stayed in place in every run, nothing to do: "
+            + ", ".join(f"{o['number']} ({_esc(o['name'])})" for o in calm) + ".</p>")
 
 
 def _headline(objects: list[dict], design_class: str = "6+") -> str:
@@ -219,21 +238,29 @@ def _mitigation_words(summary: dict, mit: dict | None) -> str:
             f"<b>{m['safe']['safe_area_m2']:.1f} m²</b> of {m['safe']['room_area_m2']:.1f} m².</p>")
 
 
+def _curves_section(any_moving: bool) -> str:
+    if not any_moving:
+        return ""
+    return ("<div class='keep'><h2>How likely, at each intensity</h2><p>The lines give the chance that each object slides, topples or "
+            "falls at an intensity (lognormal fragility curves); the dots are the share of the simulated quakes in "
+            "which it did.</p><img class='curves' src='fragility.png' alt='fragility curves'></div>")
+
+
 CSS = """
 @page { size: A4; margin: 11mm 12mm; }
 body { font-family: "DejaVu Sans", Arial, sans-serif; font-size: 10.5pt; color: #1b1b1b; max-width: 190mm;
        margin: 0 auto; }
 h1 { font-size: 17pt; margin: 0 0 2mm 0; } h2 { font-size: 12.5pt; margin: 4mm 0 1.5mm 0; }
 p { margin: 1.2mm 0; } ul { margin: 0.5mm 0 0.5mm 4mm; padding-left: 3mm; }
-.page { page-break-after: always; } .page:last-child { page-break-after: auto; }
+.keep { page-break-inside: avoid; }
 img { max-width: 100%; display: block; margin: 1mm auto; }
-img.map { width: 150mm; max-height: 115mm; object-fit: contain; }
-img.map2 { width: 120mm; max-height: 85mm; object-fit: contain; }
-img.curves { width: 175mm; max-height: 95mm; object-fit: contain; }
+img.map { max-width: 165mm; max-height: 92mm; }
+img.map2 { max-width: 130mm; max-height: 75mm; }
+img.curves { max-width: 180mm; max-height: 95mm; }
 table { border-collapse: collapse; width: 100%; font-size: 8.6pt; page-break-inside: auto; }
 tr { page-break-inside: avoid; }
 th, td { border: 1px solid #bbbbbb; padding: 1mm 1.5mm; vertical-align: top; text-align: left; }
-th { background: #eeeeee; } td.num { text-align: center; font-weight: bold; width: 6mm; }
+th { background: #eeeeee; } tr.cls td { background: #f6f6f6; } td.num { text-align: center; font-weight: bold; width: 6mm; }
 .small, .jma { font-size: 7.6pt; color: #444444; } .from { font-size: 7.6pt; color: #7a1010; white-space: nowrap; }
 .lead { font-size: 11.5pt; } .note { font-size: 7.8pt; color: #555555; }
 """
@@ -244,43 +271,41 @@ def write_sheet(out_dir: Path, summary: dict, analysis: dict, mitigated: dict | 
     out_dir = Path(out_dir)
     name = title or Path(summary["scene"]).resolve().name
     plot_room_map(analysis, out_dir / "hazard_map.png", f"{name}: what moves, and where to take cover")
-    plot_fragility(analysis["objects"], out_dir / "fragility.png")
+    moving = [o for o in analysis["objects"] if _needs_row(o)]
+    if moving:
+        plot_fragility(moving, out_dir / "fragility.png")
     if mitigated is not None:
         plot_room_map(mitigated, out_dir / "hazard_map_mitigated.png", f"{name}, with the advice followed")
     records = ", ".join(summary["records"])
     ints = summary["intensities"]
     runs = summary["runs"]
     reps = summary["options"]["repeats"]
-    jma_rows = "".join(f"<tr><td><b>{_esc(_class_phrase(c))}</b></td><td>{_esc(JMA_INDOOR_WORDING[c])}</td></tr>"
-                       for c in SHEET_CLASSES)
     page1 = f"""
-<div class="page">
+<div>
 <h1>Earthquake hazard sheet: {_esc(name)}</h1>
 <p class="lead">What the furniture of this room does in an earthquake, and what to do about it.
 {_esc(_headline(analysis['objects']))}</p>
 <img class="map" src="hazard_map.png" alt="the room from above">
 <p>{_safe_words(analysis['safe'])}</p>
 <h2>Each piece of furniture</h2>
-<table><tr><th>#</th><th>object</th><th>what the simulated quakes did</th><th>starts to matter at</th>
-<th>what to do</th></tr>{_object_rows(analysis['objects'])}</table>
+<table><tr><th>#</th><th>object</th><th>what the simulated quakes did</th><th>what to do</th></tr>
+{_object_rows(analysis['objects'])}</table>
+{_calm_words(analysis['objects'])}
 </div>"""
     page2 = f"""
-<div class="page">
-<h2>With the advice followed</h2>
+<div>
+<div class="keep"><h2>With the advice followed</h2>
 {_mitigation_words(summary, mitigated)}
 {'<img class="map2" src="hazard_map_mitigated.png" alt="the room with the advice followed">' if mitigated is not None else ''}
-<h2>How likely, at each intensity</h2>
-<p>The lines give the chance that each object slides, topples or falls at an intensity (lognormal fragility
-curves); the dots are the share of the simulated quakes in which it did.</p>
-<img class="curves" src="fragility.png" alt="fragility curves">
-<h2>The JMA intensity classes, in the Japan Meteorological Agency's words</h2>
-<table><tr><th>class</th><th>what people notice indoors</th></tr>{jma_rows}</table>
+</div>
+{_curves_section(bool(moving))}
 <p class="note">How this sheet was made: the room's scene model was shaken in a physics simulation
 {runs} times: {len(summary['records'])} recorded earthquake(s) ({_esc(records)}) scaled to {len(ints)} intensities
 from {min(ints):g} to {max(ints):g}{f', each from {reps} directions' if reps > 1 else ''}, {summary['options']['duration_s']:g} s
 of the strongest shaking each. An object “slides” when its base moves more than 2 cm, “topples” when it ends tilted
 more than 45°, “falls” when it drops by more than half its height or its lowest point drops more than 5 cm.
-Simulations are a guide, not a guarantee: secure what the sheet marks, and keep ways out clear.</p>
+The words of each class are the Japan Meteorological Agency's (“Tables explaining the JMA Seismic Intensity
+Scale”). Simulations are a guide, not a guarantee: secure what the sheet marks, and keep ways out clear.</p>
 </div>"""
     doc = (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>Hazard sheet: {_esc(name)}</title>"
            f"<style>{CSS}</style></head><body>{page1}{page2}</body></html>\n")

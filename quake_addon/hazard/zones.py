@@ -102,7 +102,8 @@ def safe_places(grid: RoomGrid, reach_masks: list[np.ndarray], params: ZoneParam
     # distance (m) of each cell from danger and from outside the room
     free = grid.inside & ~danger
     d_danger = ndimage.distance_transform_edt(~danger) * grid.cell if danger.any() else np.full(grid.shape, np.inf)
-    d_wall = ndimage.distance_transform_edt(grid.inside) * grid.cell
+    # padded: the grid is the room's bounding box, so a rectangular room has no outside cell to measure from
+    d_wall = ndimage.distance_transform_edt(np.pad(grid.inside, 1))[1:-1, 1:-1] * grid.cell
     clear = free & (d_danger >= params.clearance_m)
     # regions holding a disc of min_radius_m clear of danger + clearance and inside the room
     room_for = np.minimum(d_danger - params.clearance_m, d_wall)
