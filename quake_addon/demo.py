@@ -13,6 +13,10 @@
 5. The experience: the reconstructed room shaken in Blender's Bullet (room as
    an accelerated frame), impacts and collision sounds, mixed audio, viewer,
    stereo preview frames and video, glTF, and what moved or toppled.
+6. The hazard sheet (``quake hazard``): the reconstructed room swept over
+   intensities and directions on a Dask LocalCluster, fragility curves,
+   safe places, advice and the rerun with the advice followed ->
+   ``hazard/hazard.html`` and ``hazard/hazard.pdf``.
 Every step writes its artifacts and pictures; ``report.html`` shows them.
 """
 from __future__ import annotations
@@ -29,6 +33,10 @@ DEMO_KNET_STEM = SAMPLES / "quakes" / "AOM0051801241951"
 #: JMA's published figures for DEMO_RECORD
 JMA_PUBLISHED = {"a_gal": 127.85, "intensity": 5.1}
 DEMO_ROOM = "tiny"
+#: the demo's small fragility sweep (quake hazard): JMA 4 .. 7 in half steps, two directions, 10 s each
+DEMO_HAZARD_INTENSITIES = "4:7:0.5"
+DEMO_HAZARD_REPEATS = 2
+DEMO_HAZARD_DURATION_S = 10.0
 DEMO_SPOTS = 2
 SCAN_ATTEMPTS = 3
 
@@ -56,6 +64,15 @@ def _storey_words(quake: dict) -> str:
             f"the room's floor at {quake.get('floor_intensity')} (class {quake.get('floor_class')}).")
 
 
+def _hazard_words(hazard: dict) -> str:
+    """One sentence on the sweep for the report."""
+    risky = [o for o in hazard["objects"] if o["onset"] is not None and o["onset"] < 6.5]
+    sweep = hazard["sweep"]
+    return (f"{hazard['runs']} runs on {sweep['workers']} Dask worker(s) in {sweep['wall_s']:.0f} s: "
+            f"{len(risky)} of {len(hazard['objects'])} objects slide, topple or fall up to 6+, "
+            f"{len(hazard['safe']['places'])} safe place(s) to take cover.")
+
+
 def run_demo(out: Path, intensity="6-", log=print) -> dict:
     from .audio.ground_rumble import RumbleParameters, rumble_from_record
     from .audio.wav import write_wav
@@ -68,7 +85,7 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
         raise QuakeError("bundled sample record missing (is this a complete clone?)", DEMO_RECORD)
     out.mkdir(parents=True, exist_ok=True)
     timings = {}
-    steps = 11
+    steps = 12
 
     def step(i, text):
         log(f"[{i}/{steps}] {text}")
@@ -148,7 +165,18 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
                            render="preview", frames=(1, 24), out_dir=out / "experience", progress=log)
     timings["experience_s"] = time.perf_counter() - t
 
-    step(11, "report")
+    step(11, f"hazard sheet: the reconstructed room at JMA {DEMO_HAZARD_INTENSITIES} x {DEMO_HAZARD_REPEATS} "
+             f"directions, {DEMO_HAZARD_DURATION_S:g} s each, on a Dask LocalCluster; then with the advice followed")
+    from .hazard.pipeline import run_hazard
+    from .hazard.plan import SweepOptions, parse_intensities
+    t = time.perf_counter()
+    hazard = run_hazard(out / "scene", [str(DEMO_RECORD)], parse_intensities(DEMO_HAZARD_INTENSITIES),
+                        SweepOptions(duration_s=DEMO_HAZARD_DURATION_S, repeats=DEMO_HAZARD_REPEATS),
+                        out / "hazard", title=f"The demo room (the {DEMO_ROOM} virtual room, reconstructed)",
+                        progress=log)
+    timings["hazard_s"] = time.perf_counter() - t
+
+    step(12, "report")
     mi = motion.info
     headline = (f"{rec.station_name or rec.station_code}: intensity {res.intensity:.1f} "
                 f"(JMA publishes {JMA_PUBLISHED['intensity']}), a = {res.a_gal:.2f} gal "
@@ -173,6 +201,8 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
                                "objects": {k: v for k, v in err.get("objects", {}).items() if k != "iou"}}},
         "experience": {k: exp.get(k) for k in ("quake", "rest_max_displacement_mm", "counts", "impacts",
                                               "sounds_played", "viewer", "render")},
+        "hazard": {"headline": _hazard_words(hazard), **{k: hazard.get(k) for k in ("runs", "sweep", "safe", "files",
+                                                                                     "wall_s")}},
         "files": {
             "intensity_plot": str(out / "intensity.png"),
             "intensity_plot_knet": str(out / "intensity_knet.png"),
@@ -182,6 +212,7 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
             "scan_session": str(out / "scan_session"), "clouds": str(out / "clouds"),
             "scene": str(out / "scene"), "recon_vs_truth": str(out / "recon_vs_truth.png"),
             "experience": str(out / "experience"),
+            "hazard_sheet": str(out / "hazard" / "hazard.html"), "hazard_pdf": str(out / "hazard" / "hazard.pdf"),
         },
     }
     outcome_rows = "".join(
@@ -232,6 +263,10 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
          "<table><tr><th>object</th><th>max move (cm)</th><th>slid</th><th>toppled</th><th>fell</th></tr>"
          + outcome_rows + "</table>",
          [str(frames[len(frames) // 2].relative_to(out))] if frames else []),
+        ("Hazard sheet",
+         f"<p>{_hazard_words(hazard)} The sheet for teachers and staff: <a href='hazard/hazard.html'>hazard.html</a>, "
+         "printable <a href='hazard/hazard.pdf'>hazard.pdf</a>.</p>",
+         ["hazard/hazard_map.png"] + (["hazard/hazard_map_mitigated.png"] if hazard.get("mitigation") else [])),
     ]
     write_html_report(out / "report.html", "Quake Room demo", sections,
                       json_safe({k: summary[k] for k in ("intensity", "motion", "rumble", "timings_s")}))

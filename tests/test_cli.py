@@ -136,7 +136,7 @@ def test_demo(capsys, tmp_path):
         assert Path(path).exists(), key
     assert s["intensity"]["intensity"] == 5.1
     assert s["motion"]["achieved_class"] == "6-"
-    assert "[11/11]" in err                                # progress went to stderr
+    assert "[12/12]" in err                                # progress went to stderr
     html = (tmp_path / "demo" / "report.html").read_text()
     assert "motion.png" in html and "rumble.wav" in html and "panorama.png" in html and "frame_" in html
     for picture in ("recon_vs_truth.png", "merged_cloud.png", "objects.png", "shell.png"):
@@ -150,6 +150,11 @@ def test_demo(capsys, tmp_path):
     assert s["experience"]["counts"]["objects"] >= 3 and s["experience"]["impacts"] is not None
     assert s["experience"]["rest_max_displacement_mm"] < 1.0
     assert (tmp_path / "demo" / "experience" / "experience.glb").stat().st_size > 10000
+    # the hazard sheet of the reconstructed room: a 2-worker sweep, its rerun with the advice followed, the PDF
+    hz = json.loads((tmp_path / "demo" / "hazard" / "hazard.json").read_text())
+    assert hz["runs"] == 14 and hz["sweep"]["engine"] == "local" and len(hz["objects"]) == 3
+    assert hz["pdf"]["console_errors"] == [] and hz["pdf"]["broken_images"] == [] and 1 <= hz["pdf"]["pages"] <= 2
+    assert "hazard/hazard.html" in html and "hazard/hazard.pdf" in html and "hazard_map.png" in html
 
 
 def test_scene_check(capsys, tmp_path):

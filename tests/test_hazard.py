@@ -134,13 +134,18 @@ def test_advice_follows_shape_and_curves():
 def sweep(tmp_path_factory):
     """The test room's bundle, its 4 runs and their serial results (the reference)."""
     tmp = tmp_path_factory.mktemp("hazard")
+    saved = os.environ.get("QUAKE_HAZARD_WORKDIR")
     os.environ["QUAKE_HAZARD_WORKDIR"] = str(tmp / "work")       # inherited by the cluster's workers
     bf.build_room_model(tmp / "scene")
     bundle = make_bundle(tmp / "scene", [RECORD])
     runs = plan_runs(bundle, INTENSITIES, OPTIONS, "test")
     serial = run_sweep(runs, bundle, OPTIONS, tmp / "serial", serial=True, progress=None)
     assert not serial["failed"], serial["failed"]
-    return {"tmp": tmp, "bundle": bundle, "runs": runs, "serial": serial["results"]}
+    yield {"tmp": tmp, "bundle": bundle, "runs": runs, "serial": serial["results"]}
+    if saved is None:
+        os.environ.pop("QUAKE_HAZARD_WORKDIR", None)
+    else:
+        os.environ["QUAKE_HAZARD_WORKDIR"] = saved
 
 
 def _strip(result: dict) -> dict:
@@ -252,3 +257,21 @@ def test_cli_reports_bad_input_in_one_line(tmp_path):
     rec = subprocess.run(quake + [str(tmp_path / "scene"), "--records", str(tmp_path / "nope.csv"),
                                   "--out", str(tmp_path / "h")], capture_output=True, text=True, timeout=60)
     assert rec.returncode == 1 and "nope.csv" in rec.stderr and len(rec.stderr.strip().splitlines()) == 1
+
+
+def test_physics_only_build_writes_the_outcomes_and_no_media(tmp_path):
+    bf.build_room_model(tmp_path / "scene")
+    cmd = [sys.executable, "-m", "quake_addon", "build", str(tmp_path / "scene"), "--quake", RECORD,
+           "--intensity", "5", "--duration", "2", "--settle", "0.5", "--stability", "1", "--physics-only",
+           "--json", "--out", str(tmp_path / "x")]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    payload = json.loads(r.stdout)
+    assert payload["counts"]["dynamic"] == 7 and payload["quake"]["achieved_class"] == "5+"
+    made = {p.name for p in (tmp_path / "x").iterdir()}
+    assert {"summary.json", "trajectories.npz", "experience.blend", "motion.npz"} <= made
+    assert not made & {"audio.wav", "sound_library", "frames"}
+    refused = subprocess.run(cmd[:-2] + ["--render", "preview", "--out", str(tmp_path / "y")], capture_output=True,
+                             text=True, timeout=120)
+    assert refused.returncode == 1 and "--physics-only" in refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1
