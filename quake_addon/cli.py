@@ -29,15 +29,29 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
 
 
-def _add_record_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("records", nargs="+", metavar="RECORD",
-                   help="record files: K-NET/KiK-net three files or their common stem, a JMA CSV, "
-                        "PEER .AT2 files, or a CSV with columns time,NS,EW,UD")
+def add_record_format_args(p: argparse.ArgumentParser) -> None:
+    """How to read a record (``--format``, ``--axes``, ``--kiknet-sensor``): every command that reads one."""
     p.add_argument("--format", dest="fmt", choices=["knet", "kiknet", "jma-csv", "peer-at2", "csv"],
                    help="force the record format instead of detecting it")
     p.add_argument("--axes", help="component of each RECORD for one-component formats (AT2), e.g. NS,EW,UD")
     p.add_argument("--kiknet-sensor", choices=["surface", "borehole"], default="surface",
                    help="KiK-net sensor to use when a stem has both (default: surface)")
+
+
+def add_simulation_args(p: argparse.ArgumentParser) -> None:
+    """The rigid-body world's options (``quake build``, ``quake hazard``)."""
+    p.add_argument("--fps", type=int, default=60, help="simulation frame rate (default %(default)s)")
+    p.add_argument("--substeps", type=int, default=2, help="physics substeps per frame (default %(default)s)")
+    p.add_argument("--iterations", type=int, default=100, help="solver iterations (default %(default)s)")
+    p.add_argument("--settle", type=float, default=2.0, help="settling time before the shake, s")
+    p.add_argument("--stability", type=float, default=10.0, help="rest-check time before the shake, s")
+
+
+def _add_record_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("records", nargs="+", metavar="RECORD",
+                   help="record files: K-NET/KiK-net three files or their common stem, a JMA CSV, "
+                        "PEER .AT2 files, or a CSV with columns time,NS,EW,UD")
+    add_record_format_args(p)
 
 
 def _add_motion_args(p: argparse.ArgumentParser, default_window: float | None = 120.0) -> None:
@@ -516,15 +530,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--duration", type=float, default=20.0,
                    help="seconds of the strongest shaking per run (default %(default)s)")
     s.add_argument("--window", type=float, default=None, help="record window, s (default: --duration)")
-    s.add_argument("--format", dest="fmt", choices=["knet", "kiknet", "jma-csv", "peer-at2", "csv"],
-                   help="force the record format")
-    s.add_argument("--axes", help="component of each file of a one-component record (AT2), e.g. NS,EW,UD")
-    s.add_argument("--kiknet-sensor", choices=["surface", "borehole"], default="surface")
-    s.add_argument("--fps", type=int, default=60, help="simulation frame rate (default %(default)s)")
-    s.add_argument("--substeps", type=int, default=2, help="physics substeps per frame (default %(default)s)")
-    s.add_argument("--iterations", type=int, default=100, help="solver iterations (default %(default)s)")
-    s.add_argument("--settle", type=float, default=2.0, help="settling time before the shake, s")
-    s.add_argument("--stability", type=float, default=10.0, help="rest-check time before the shake, s")
+    add_record_format_args(s)
+    add_simulation_args(s)
     s.add_argument("--no-mitigation", action="store_true", help="skip the rerun with the advised objects fixed")
     s.add_argument("--no-pdf", action="store_true", help="write hazard.html only (no Chromium needed)")
     s.add_argument("--title", help="the room's name on the sheet (default: the scene folder's name)")

@@ -120,9 +120,9 @@ def test_advice_follows_shape_and_curves():
     vase = object_advice(Shape(0.3, 0.1, 0.1, 1.6, 1.0), _frag(fall=4.6), move, 4.0)
     assert "move it low" in vase["advice"][0]["text"] and vase["risk"] == "fall"
     desk = object_advice(Shape(0.72, 0.7, 1.4, 0.0, 40.0), _frag(slide=5.8), move, 4.0)
-    assert "stoppers" in desk["advice"][0]["text"] and desk["mitigate"]
+    assert "stoppers" in desk["advice"][0]["text"] and desk["mitigate"] and desk["advice"][0]["kind"] == "stoppers"
     chair = object_advice(Shape(0.9, 0.5, 0.5, 0.0, 6.0), _frag(slide=5.8), move, 4.0)
-    assert not chair["mitigate"] and "slides" in chair["advice"][0]["text"]
+    assert not chair["mitigate"] and chair["advice"][0]["kind"] == "slides"
     calm = object_advice(Shape(0.5, 0.5, 0.5, 0.0, 30.0), _frag(), move, 4.0)
     assert calm["risk"] == "none" and calm["advice"][0]["from"] is None and not calm["mitigate"]
     late = object_advice(Shape(1.8, 0.3, 0.9, 0.0, 40.0), _frag(topple=6.8), move, 4.0)
@@ -217,6 +217,46 @@ def test_a_worker_killed_mid_run_loses_and_duplicates_nothing(sweep):
     assert {k: _strip(v) for k, v in out["results"].items()} == {k: _strip(v) for k, v in sweep["serial"].items()}
 
 
+def test_a_cluster_started_with_the_dask_commands(sweep, tmp_path):
+    """The documented remote set-up: `dask scheduler` + `dask worker ADDRESS --nthreads 1` as separate
+    processes; the worker unpacks the bundle into its own folder and the results come back through Dask."""
+    dask = str(Path(sys.executable).parent / "dask")
+    info = tmp_path / "scheduler.json"
+    remote = tmp_path / "worker_disk"
+    env = dict(os.environ, QUAKE_HAZARD_WORKDIR=str(remote))
+    procs = [subprocess.Popen([dask, "scheduler", "--port", "0", "--no-dashboard", "--scheduler-file", str(info)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
+    try:
+        deadline = time.monotonic() + 60
+        while not info.is_file() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        address = json.loads(info.read_text())["address"]
+        procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard",
+                                       "--local-directory", str(tmp_path / "dask_tmp")],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
+        runs = sweep["runs"][:2]
+        out = run_sweep(runs, sweep["bundle"], OPTIONS, tmp_path / "cache", scheduler=address, progress=None)
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+            p.wait(timeout=60)
+    assert out["engine"] == address and out["workers"] == 1 and out["computed"] == 2 and not out["failed"]
+    assert {k: _strip(v) for k, v in out["results"].items()} == {r.key: _strip(sweep["serial"][r.key]) for r in runs}
+    assert (remote / "bundles" / sweep["bundle"].sha256[:16] / "scene" / "scene.json").is_file()
+    assert list((remote / "runs").iterdir()) == []            # each run's build folder is gone
+
+
+def test_scheduler_address_is_checked(sweep, tmp_path, monkeypatch):
+    from quake_addon.errors import QuakeError
+    from quake_addon.hazard import engine
+    monkeypatch.setattr(engine, "SCHEDULER_TIMEOUT_S", 2.0)
+    with pytest.raises(UsageError, match="tcp://"):
+        run_sweep(sweep["runs"][:1], sweep["bundle"], OPTIONS, tmp_path, scheduler="localhost:1", progress=None)
+    with pytest.raises(QuakeError, match="cannot reach the Dask scheduler"):
+        run_sweep(sweep["runs"][:1], sweep["bundle"], OPTIONS, tmp_path / "b", scheduler="tcp://127.0.0.1:9",
+                  progress=None)
+
+
 # --------------------------------------------------------------------------- the sheet, in a real browser
 def test_hazard_sheet_prints_in_chromium(sweep):
     from quake_addon.hazard.browser import print_pdf
@@ -235,7 +275,7 @@ def test_hazard_sheet_prints_in_chromium(sweep):
     html_path = write_sheet(out, summary, analysis, None, title="Test room")
     text = html_path.read_text()
     assert "{" not in text.split("</style>")[1], "raw data on the page"
-    assert "JMA: “" in text and "Anchor" in text or "move it low" in text or "put it away" in text
+    assert "JMA: “" in text and ("Anchor" in text or "move it low" in text or "put it away" in text)
     seen = print_pdf(html_path, out / "hazard.pdf", screenshot=out / "shot.png")
     assert seen["console_errors"] == [] and seen["broken_images"] == [] and seen["images"] >= 2
     assert 1 <= seen["pages"] <= 2

@@ -479,10 +479,6 @@ def add_build_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("scene", metavar="SCENE", help="scene-model folder (scene.json + meshes)")
     p.add_argument("--quake", nargs="+", required=True, metavar="RECORD",
                    help="earthquake record file(s): K-NET/KiK-net files or stem, JMA CSV, PEER AT2, plain CSV")
-    p.add_argument("--format", dest="fmt", choices=["knet", "kiknet", "jma-csv", "peer-at2", "csv"],
-                   help="force the record format")
-    p.add_argument("--axes", help="component of each RECORD for one-component formats (AT2), e.g. NS,EW,UD")
-    p.add_argument("--kiknet-sensor", choices=["surface", "borehole"], default="surface")
     p.add_argument("--intensity", help="target JMA intensity: a number (6.6) or a class (5-, 6-, 6+ ...)")
     p.add_argument("--duration", type=float, default=120.0, help="seconds of shaking (default %(default)s)")
     p.add_argument("--window", type=float, default=None,
@@ -496,11 +492,6 @@ def add_build_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--layout", choices=["side_by_side", "per_eye"], default="side_by_side",
                    help="stereo frames: one side-by-side PNG or _L/_R PNGs (default %(default)s)")
     p.add_argument("--out", required=True, metavar="EXPERIENCE", help="experience folder")
-    p.add_argument("--fps", type=int, default=60, help="simulation frame rate (default %(default)s)")
-    p.add_argument("--substeps", type=int, default=2, help="physics substeps per frame (default %(default)s)")
-    p.add_argument("--iterations", type=int, default=100, help="solver iterations (default %(default)s)")
-    p.add_argument("--settle", type=float, default=2.0, help="settling time before the shake, s")
-    p.add_argument("--stability", type=float, default=10.0, help="rest-check time before the shake, s")
     p.add_argument("--lead-in", type=float, default=1.0, help="quiet seconds at the experience's start")
     p.add_argument("--posture", choices=list(POSTURES), default="seated", help="viewer posture (default seated)")
     p.add_argument("--eye-height", type=float, default=None, help="eye height above the floor, m "
@@ -514,7 +505,9 @@ def add_build_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="stop after the simulation (outcomes, trajectories, .blend, .glb): no viewer, sound or "
                         "frames; what sweeps such as `quake hazard` need")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    from ..cli import add_building_args
+    from ..cli import add_building_args, add_record_format_args, add_simulation_args
+    add_record_format_args(p)
+    add_simulation_args(p)
     add_building_args(p)
     return p
 

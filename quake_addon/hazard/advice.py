@@ -82,7 +82,8 @@ def object_advice(shape: Shape, fragility: dict, move: dict, lowest_intensity: f
     """Risk and advice of one object (``move``: :func:`.pipeline.worst_move`).
 
     Returns {"risk": "topple" | "fall" | "slide" | "none", "onset": intensity the first risk starts (P >= 10 %),
-    "onset_class", "advice": [{"text", "from", "from_class"}], "mitigate": whether the mitigation rerun fixes it}.
+    "onset_class", "overturn_onset" (topple or fall) and "slide_onset" (None: never),
+    "advice": [{"kind", "text", "from", "from_class"}], "mitigate": whether the mitigation rerun fixes it}.
     """
     over = [(s, _onset(fragility[s], lowest_intensity)) for s in ("topple", "fall")]
     over = [(s, i) for s, i in over if i is not None]
@@ -90,43 +91,42 @@ def object_advice(shape: Shape, fragility: dict, move: dict, lowest_intensity: f
     slide_on = _onset(fragility["slide"], lowest_intensity)
     advice: list[dict] = []
 
-    def add(text, intensity):
-        advice.append({"text": text, "from": round(float(intensity), 2), "from_class": intensity_class(intensity)})
+    def add(kind, text, intensity):
+        advice.append({"kind": kind, "text": text, "from": round(float(intensity), 2),
+                       "from_class": intensity_class(intensity)})
 
     mitigate = False
     if over_on is not None and over_on <= design_intensity:
         mitigate = True
         verb = "fall" if over_state == "fall" else "topple"
         if shape.base_m > ELEVATED_M:
-            add(f"It can {verb} from {shape.base_m:.1f} m up: move it low (onto the floor or a bottom shelf), "
-                "or hold it down with anti-slip gel or a strap.", over_on)
+            add("move_low", f"It can {verb} from {shape.base_m:.1f} m up: move it low, or hold it down "
+                "(anti-slip gel, a strap).", over_on)
         elif shape.height_m >= TALL_M or shape.height_m >= SLENDER_RATIO * max(shape.width_m, 1e-6):
-            add("Anchor it to the wall: L-brackets or straps into a stud or the wall behind it, "
-                "or a tension pole to the ceiling.", over_on)
-            add(f"Keep the bed, the desk and the way out of its fall zone (it moves {_move_words(move)}, "
-                "hatched on the map).", over_on)
+            add("anchor", "Anchor it to the wall (L-brackets, straps or a tension pole).", over_on)
+            add("fall_zone", f"Keep beds, desks and the way out of its fall zone (it moves {_move_words(move)}; "
+                "hatched).", over_on)
         else:
-            add(f"It can {verb}: put it away in a closed cupboard or hold it down with anti-slip gel, "
-                "away from where people sit and sleep.", over_on)
+            add("put_away", f"It can {verb}: put it away, or hold it down (anti-slip gel), away from seats and "
+                "beds.", over_on)
     if slide_on is not None and slide_on <= design_intensity:
         if shape.mass_kg >= HEAVY_KG:
             mitigate = True
-            add(f"Heavy and it slides ({_move_words(move)}): put stoppers or anti-slip mats under its feet, "
-                "or fix it to the floor or wall; keep the way out clear of where it slides.", slide_on)
+            add("stoppers", f"Heavy, slides {_move_words(move)}: stoppers or anti-slip mats under it, or fix it.",
+                slide_on)
         elif not mitigate:
-            add(f"It slides ({_move_words(move)}): keep it off the way out and away from the edge of tables "
-                "and shelves.", slide_on)
+            add("slides", f"Slides {_move_words(move)}: keep it off the way out, away from edges.", slide_on)
     if not advice:
         later = [i for i in (over_on, slide_on) if i is not None]
         if later:
-            add("Stays in place up to 6+ in these runs; it moves only at stronger shaking.", min(later))
+            add("later", "Stays in place up to 6+ in these runs; it moves only at stronger shaking.", min(later))
         else:
-            advice.append({"text": "Stayed in place in every run of this sweep: nothing to do.", "from": None,
-                           "from_class": None})
+            advice.append({"kind": "nothing", "text": "Stayed in place in every run of this sweep: nothing to do.",
+                           "from": None, "from_class": None})
     firsts = [(s, i) for s, i in ((over_state, over_on), ("slide", slide_on)) if s and i is not None]
     risk, onset = (min(firsts, key=lambda t: t[1]) if firsts else ("none", None))
     return {"risk": risk, "onset": onset, "onset_class": _class_words(onset), "advice": advice,
-            "mitigate": mitigate}
+            "mitigate": mitigate, "overturn_onset": over_on, "slide_onset": slide_on}
 
 
 __all__ = ["Shape", "object_shape", "object_advice", "ELEVATED_M", "TALL_M", "HEAVY_KG"]

@@ -33,6 +33,8 @@ from .runs import RESULT_FORMAT, RESULT_VERSION, run_one
 
 #: retries of a run that raised (a killed worker's run is retried by the scheduler in any case)
 RETRIES = 2
+#: how long to try reaching a --scheduler before saying it cannot be reached, s
+SCHEDULER_TIMEOUT_S = 20.0
 
 
 def load_cached(cache_dir: Path, spec: RunSpec) -> dict | None:
@@ -143,7 +145,7 @@ def _run_on_dask(todo, bundle, options, cache_dir, results, failed, prog, *, sch
         if not str(scheduler).startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
             raise UsageError(f"--scheduler must be an address like tcp://HOST:8786, got {scheduler!r}")
         try:
-            client = Client(scheduler, timeout="20s")
+            client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
         except (OSError, TimeoutError) as exc:
             raise QuakeError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
         engine = scheduler

@@ -15,6 +15,7 @@ in ``hazard.json``.
 from __future__ import annotations
 
 import html
+import re
 from pathlib import Path
 
 import numpy as np
@@ -111,29 +112,32 @@ def plot_room_map(analysis: dict, path: Path, title: str) -> None:
     _save(fig, path)
 
 
-def plot_fragility(objects: list[dict], path: Path) -> None:
-    """Fragility curves (slide, topple, fall) of each object with the fraction of runs at each intensity."""
+def plot_fragility(groups: list[list[dict]], path: Path) -> None:
+    """Fragility curves (slide, topple, fall) of each row of the sheet (every member of a group drawn), with the
+    fraction of runs at each intensity as dots."""
     plt = _plt()
-    n = max(1, len(objects))
-    cols = min(3 if n <= 6 else 4 if n <= 12 else 5, n)
+    n = max(1, len(groups))
+    cols = min(3 if n <= 6 else 4, n)
     rows = int(np.ceil(n / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(2.5 * cols + 0.4, 1.6 * rows + 0.6), squeeze=False, sharex=True,
                              sharey=True)
-    targets = sorted({p["target"] for o in objects for p in o["fragility"]["slide"]["points"]}) or [4.0, 7.0]
+    targets = sorted({p["target"] for g in groups for o in g for p in o["fragility"]["slide"]["points"]}) or [4., 7.]
     xs = np.linspace(min(targets) - 0.25, max(targets) + 0.25, 200)
-    for ax, o in zip(axes.ravel(), objects):
-        for state, colour in STATE_COLOURS.items():
-            fit = o["fragility"][state]
-            ax.plot(xs, probability(fit, xs), color=colour, linewidth=1.4, label=state)
-            pts = fit["points"]
-            ax.scatter([p["intensity"] for p in pts], [p["reached"] / p["runs"] for p in pts], s=10, color=colour,
-                       alpha=0.7, zorder=3)
+    for ax, group in zip(axes.ravel(), groups):
+        for k, o in enumerate(group):
+            for state, colour in STATE_COLOURS.items():
+                fit = o["fragility"][state]
+                ax.plot(xs, probability(fit, xs), color=colour, linewidth=1.3 if len(group) == 1 else 0.9,
+                        alpha=1.0 if len(group) == 1 else 0.75, label=state if k == 0 else None)
+                pts = fit["points"]
+                ax.scatter([p["intensity"] for p in pts], [p["reached"] / p["runs"] for p in pts], s=9,
+                           color=colour, alpha=0.6, zorder=3)
         for lo in (4.5, 5.0, 5.5, 6.0, 6.5):
             ax.axvline(lo, color="#cccccc", linewidth=0.6, zorder=0)
-        ax.set_title(f"{o['number']}: {o['name']}", fontsize=8)
+        ax.set_title(f"{_numbers(group)}: {_group_name(group)}", fontsize=8)
         ax.set_ylim(-0.04, 1.04)
         ax.tick_params(labelsize=7)
-    for ax in axes.ravel()[len(objects):]:
+    for ax in axes.ravel()[len(groups):]:
         ax.axis("off")
     for ax in axes[-1]:
         ax.set_xlabel("JMA intensity", fontsize=8)
@@ -158,41 +162,109 @@ def _class_phrase(cls: str | None) -> str:
     return f"{cls}" + (f" ({CLASS_ENGLISH[cls]})" if cls in CLASS_ENGLISH else "")
 
 
-def _what_happens(o: dict) -> str:
-    frag = o["fragility"]
-    parts = []
-    for state, verb in (("topple", "topples"), ("fall", "falls"), ("slide", "slides")):
-        f = frag[state]
-        if f["reached"] == "always":
-            parts.append(f"{verb} in every run")
-        elif f.get("median") is not None:
-            parts.append(f"{verb} in half the quakes at {f['median']:.1f} ({f['median_class']})")
-    return "; ".join(parts) or "stays in place in every run"
-
-
 def _needs_row(o: dict) -> bool:
     return o["onset"] is not None
 
 
+def _stem(name: str) -> str:
+    return re.sub(r"[\s_]*\d+$", "", str(name)).strip() or str(name)
+
+
+def _similar(a: dict, b: dict) -> bool:
+    """Same kind of piece: same name stem, height within 20 %, mass within 30 %."""
+    ha, hb, ma, mb = a["shape"]["height_m"], b["shape"]["height_m"], a["shape"]["mass_kg"], b["shape"]["mass_kg"]
+    return (_stem(a["name"]) == _stem(b["name"]) and abs(ha - hb) <= 0.2 * max(ha, hb)
+            and abs(ma - mb) <= 0.3 * max(ma, mb))
+
+
+def object_groups(objects: list[dict]) -> list[list[dict]]:
+    """Rows of the sheet: similar objects with the same advice from the same class share one, by class then number."""
+    order = {c: k for k, c in enumerate(("0", "1", "2", "3") + SHEET_CLASSES)}
+    groups: list[list[dict]] = []
+    for o in objects:
+        if not _needs_row(o):
+            continue
+        kinds = tuple(a["kind"] for a in o["advice"])
+        for g in groups:
+            if (g[0]["onset_class"] == o["onset_class"] and tuple(a["kind"] for a in g[0]["advice"]) == kinds
+                    and _similar(g[0], o)):
+                g.append(o)
+                break
+        else:
+            groups.append([o])
+    return sorted(groups, key=lambda g: (order.get(g[0]["onset_class"], 99), g[0]["number"]))
+
+
+def _ranges(numbers: list[int]) -> str:
+    """1, 2, 3, 5, 7, 8, 9 -> '1–3, 5, 7–9'."""
+    out, run = [], []
+    for n in sorted(numbers):
+        if run and n == run[-1] + 1:
+            run.append(n)
+            continue
+        if run:
+            out.append(f"{run[0]}–{run[-1]}" if len(run) > 2 else ", ".join(map(str, run)))
+        run = [n]
+    if run:
+        out.append(f"{run[0]}–{run[-1]}" if len(run) > 2 else ", ".join(map(str, run)))
+    return ", ".join(out)
+
+
+def _numbers(group: list[dict]) -> str:
+    n = [o["number"] for o in group]
+    if len(n) > 2 and n == list(range(n[0], n[-1] + 1)):
+        return f"{n[0]}–{n[-1]}"
+    return ", ".join(str(x) for x in n)
+
+
+def _group_name(group: list[dict]) -> str:
+    if len(group) == 1:
+        return group[0]["name"]
+    stem = _stem(group[0]["name"])
+    return f"{stem} ({len(group)})" if stem else ", ".join(o["name"] for o in group)
+
+
+def _span(values: list[float], classes: list[str]) -> str:
+    lo, hi = min(values), max(values)
+    c_lo, c_hi = classes[values.index(lo)], classes[values.index(hi)]
+    if hi - lo < 0.05:
+        return f"{lo:.1f} ({c_lo})"
+    return f"{lo:.1f}–{hi:.1f} ({c_lo}{'' if c_lo == c_hi else '–' + c_hi})"
+
+
+def _what_happens(group: list[dict]) -> str:
+    parts = []
+    for state, verb in (("topple", "topples"), ("fall", "falls"), ("slide", "slides")):
+        fits = [o["fragility"][state] for o in group]
+        medians = [f for f in fits if f.get("median") is not None]
+        always = sum(f["reached"] == "always" for f in fits)
+        if always == len(fits):
+            parts.append(f"{verb} in every run")
+        elif medians:
+            who = "" if len(medians) == len(fits) else f" ({len(medians)} of {len(fits)})"
+            parts.append(f"{verb} in half the quakes at {_span([f['median'] for f in medians], [f['median_class'] for f in medians])}{who}")
+    return "; ".join(parts) or "stays in place in every run"
+
+
 def _object_rows(objects: list[dict]) -> str:
     """Rows of the objects that move, grouped by the class from which they matter, JMA's words in each group."""
-    rows = []
-    order = {c: k for k, c in enumerate(("0", "1", "2", "3") + SHEET_CLASSES)}
-    groups: dict = {}
-    for o in objects:
-        if _needs_row(o):
-            groups.setdefault(o["onset_class"], []).append(o)
-    for cls in sorted(groups, key=lambda c: order.get(c, 99)):
-        rows.append(f"<tr class='cls'><td colspan='4' style='border-left: 6mm solid {CLASS_COLOURS.get(cls, '#ddd')}'>"
-                    f"<b>From intensity {_esc(_class_phrase(cls))}</b> <span class='jma'>JMA: "
-                    f"“{_esc(JMA_INDOOR_WORDING.get(cls, ''))}”</span></td></tr>")
-        for o in groups[cls]:
-            adv = "".join(f"<li>{_esc(a['text'])}" + (f" <span class='from'>from {_esc(_class_phrase(a['from_class']))}"
-                                                     "</span>" if a["from_class"] else "") + "</li>"
-                          for a in o["advice"])
-            rows.append(f"<tr><td class='num' style='background:{_colour(o)}'>{o['number']}</td>"
-                        f"<td><b>{_esc(o['name'])}</b><br><span class='small'>{_esc(o['shape_words'])}</span></td>"
-                        f"<td>{_esc(_what_happens(o))}</td><td><ul>{adv}</ul></td></tr>")
+    rows, current = [], object()
+    for group in object_groups(objects):
+        cls = group[0]["onset_class"]
+        if cls != current:
+            current = cls
+            rows.append(f"<tr class='cls'><td colspan='4' style='border-left: 6mm solid "
+                        f"{CLASS_COLOURS.get(cls, '#ddd')}'><b>From intensity {_esc(_class_phrase(cls))}</b> "
+                        f"<span class='jma'>JMA: “{_esc(JMA_INDOOR_WORDING.get(cls, ''))}”</span></td></tr>")
+        worst = max(group, key=lambda o: o["max_move_m"])       # the group's advice quotes its worst case
+        # "from" only where an advice starts at another class than the row's heading
+        adv = "".join(f"<li>{_esc(a['text'])}" + (f" <span class='from'>from {_esc(_class_phrase(a['from_class']))}"
+                                                 "</span>" if a["from_class"] not in (None, cls) else "") + "</li>"
+                      for a in worst["advice"])
+        shape = group[0]["shape_words"] if len(group) == 1 else "each about " + group[0]["shape_words"]
+        rows.append(f"<tr><td class='num' style='background:{_colour(group[0])}'>{_numbers(group)}</td>"
+                    f"<td><b>{_esc(_group_name(group))}</b><br><span class='small'>{_esc(shape)}</span></td>"
+                    f"<td>{_esc(_what_happens(group))}</td><td><ul>{adv}</ul></td></tr>")
     return "".join(rows)
 
 
@@ -204,14 +276,14 @@ def _calm_words(objects: list[dict]) -> str:
             + ", ".join(f"{o['number']} ({_esc(o['name'])})" for o in calm) + ".</p>")
 
 
-def _headline(objects: list[dict], design_class: str = "6+") -> str:
-    over = sum(o["risk"] in ("topple", "fall") and o["onset"] is not None and o["onset"] < 6.5 for o in objects)
-    slide = sum(o["risk"] == "slide" and o["onset"] is not None and o["onset"] < 6.5 for o in objects)
+def _headline(objects: list[dict], design: float = 6.49, design_class: str = "6+") -> str:
+    over = sum(o["overturn_onset"] is not None and o["overturn_onset"] <= design for o in objects)
+    slide = sum(o["slide_onset"] is not None and o["slide_onset"] <= design for o in objects)
     at = f"at intensity {design_class} ({CLASS_ENGLISH.get(design_class, design_class)}) or weaker"
     if not over and not slide:
         return f"None of the {len(objects)} pieces of furniture in this room slides, topples or falls {at}."
-    return (f"Of the {len(objects)} pieces of furniture in this room, {over} can topple or fall and {slide} "
-            f"{'more ' if over else ''}can slide {at}.")
+    return (f"Of the {len(objects)} pieces of furniture in this room, {over} can topple or fall and {slide} can "
+            f"slide {at}.")
 
 
 def _safe_words(safe: dict) -> str:
@@ -228,7 +300,7 @@ def _mitigation_words(summary: dict, mit: dict | None) -> str:
     m = summary.get("mitigation")
     if not m:
         return "<p>No object needs fixing: the advice asks for nothing to be anchored or stopped.</p>"
-    names = ", ".join(f"{o['number']} ({o['name']})" for o in summary["objects"] if o["id"] in m["fixed"])
+    names = "objects " + _ranges([o["number"] for o in summary["objects"] if o["id"] in m["fixed"]])
     left = [o for o in m["objects"] if o["onset"] is not None and o["onset"] < 6.5]
     left_words = ("nothing else topples, falls or slides up to 6+" if not left else
                   "still moving up to 6+: " + ", ".join(f"{o['number']} ({o['name']}, {o['risk']} from "
@@ -248,21 +320,21 @@ def _curves_section(any_moving: bool) -> str:
 
 CSS = """
 @page { size: A4; margin: 11mm 12mm; }
-body { font-family: "DejaVu Sans", Arial, sans-serif; font-size: 10.5pt; color: #1b1b1b; max-width: 190mm;
+body { font-family: "DejaVu Sans", Arial, sans-serif; font-size: 9.5pt; color: #1b1b1b; max-width: 190mm;
        margin: 0 auto; }
 h1 { font-size: 17pt; margin: 0 0 2mm 0; } h2 { font-size: 12.5pt; margin: 4mm 0 1.5mm 0; }
 p { margin: 1.2mm 0; } ul { margin: 0.5mm 0 0.5mm 4mm; padding-left: 3mm; }
 .keep { page-break-inside: avoid; }
 img { max-width: 100%; display: block; margin: 1mm auto; }
-img.map { max-width: 165mm; max-height: 92mm; }
-img.map2 { max-width: 130mm; max-height: 75mm; }
-img.curves { max-width: 180mm; max-height: 95mm; }
-table { border-collapse: collapse; width: 100%; font-size: 8.6pt; page-break-inside: auto; }
+img.map { max-width: 165mm; max-height: 70mm; }
+img.map2 { max-width: 110mm; max-height: 50mm; }
+img.curves { max-width: 180mm; max-height: 64mm; }
+table { border-collapse: collapse; width: 100%; font-size: 8.2pt; page-break-inside: auto; }
 tr { page-break-inside: avoid; }
-th, td { border: 1px solid #bbbbbb; padding: 1mm 1.5mm; vertical-align: top; text-align: left; }
+th, td { border: 1px solid #bbbbbb; padding: 0.6mm 1.2mm; vertical-align: top; text-align: left; }
 th { background: #eeeeee; } tr.cls td { background: #f6f6f6; } td.num { text-align: center; font-weight: bold; width: 6mm; }
 .small, .jma { font-size: 7.6pt; color: #444444; } .from { font-size: 7.6pt; color: #7a1010; white-space: nowrap; }
-.lead { font-size: 11.5pt; } .note { font-size: 7.8pt; color: #555555; }
+.lead { font-size: 10.5pt; } .note { font-size: 7pt; color: #555555; }
 """
 
 
@@ -271,7 +343,7 @@ def write_sheet(out_dir: Path, summary: dict, analysis: dict, mitigated: dict | 
     out_dir = Path(out_dir)
     name = title or Path(summary["scene"]).resolve().name
     plot_room_map(analysis, out_dir / "hazard_map.png", f"{name}: what moves, and where to take cover")
-    moving = [o for o in analysis["objects"] if _needs_row(o)]
+    moving = object_groups(analysis["objects"])
     if moving:
         plot_fragility(moving, out_dir / "fragility.png")
     if mitigated is not None:
@@ -288,7 +360,8 @@ def write_sheet(out_dir: Path, summary: dict, analysis: dict, mitigated: dict | 
 <img class="map" src="hazard_map.png" alt="the room from above">
 <p>{_safe_words(analysis['safe'])}</p>
 <h2>Each piece of furniture</h2>
-<table><tr><th>#</th><th>object</th><th>what the simulated quakes did</th><th>what to do</th></tr>
+<table><colgroup><col style="width:8mm"><col style="width:40mm"><col style="width:52mm"><col></colgroup>
+<tr><th>#</th><th>object</th><th>what the simulated quakes did</th><th>what to do</th></tr>
 {_object_rows(analysis['objects'])}</table>
 {_calm_words(analysis['objects'])}
 </div>"""
@@ -314,4 +387,4 @@ Scale”). Simulations are a guide, not a guarantee: secure what the sheet marks
     return path
 
 
-__all__ = ["write_sheet", "plot_room_map", "plot_fragility", "CLASS_COLOURS"]
+__all__ = ["write_sheet", "plot_room_map", "plot_fragility", "object_groups", "CLASS_COLOURS"]
