@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -38,10 +37,8 @@ def main(argv=None) -> int:
     from quake_addon.hazard.engine import run_sweep
     from quake_addon.hazard.plan import SweepOptions, make_bundle, plan_runs
     a.out.mkdir(parents=True, exist_ok=True)
-    world = a.out / f"world_{a.preset}"
-    if not (world / "scene" / "scene.json").exists():
-        subprocess.run([str(ROOT / ".venv/bin/quake"), "world", a.preset, "--out", str(world)], check=True,
-                       capture_output=True)
+    from quake_addon.scanner.scan_jobs import world_scene
+    world = world_scene(a.preset, a.out / f"world_{a.preset}").parent
     step = 1.75 / max(1, a.runs - 1)
     intensities = [round(5.0 + k * step, 4) for k in range(a.runs)]
     options = SweepOptions(duration_s=a.duration)

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -34,10 +33,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
-    world = a.out / f"world_{a.preset}"
-    if not (world / "scene" / "scene.json").exists():
-        subprocess.run([str(ROOT / ".venv/bin/quake"), "world", a.preset, "--out", str(world)], check=True,
-                       capture_output=True)
+    from quake_addon.scanner.scan_jobs import world_scene
+    world = world_scene(a.preset, a.out / f"world_{a.preset}").parent
     import bpy
     from quake_addon.blender.experience import build_experience
     from quake_addon.blender.render import PRESETS, RenderPreset, render_frames

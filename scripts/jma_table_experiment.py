@@ -46,11 +46,8 @@ def outcome(o: dict) -> str:
 
 def run(preset: str, records: list[str], duration: float, out: Path, rebuild: bool) -> dict:
     from quake_addon.blender.experience import build_experience
-    world = out / f"world_{preset}"
-    if not (world / "scene" / "scene.json").exists():
-        import subprocess
-        subprocess.run([str(ROOT / ".venv/bin/quake"), "world", preset, "--out", str(world)], check=True,
-                       capture_output=True)
+    from quake_addon.scanner.scan_jobs import world_scene
+    world = world_scene(preset, out / f"world_{preset}").parent
     res = {}
     tag = Path(records[0]).stem
     for inten in INTENSITIES:

@@ -119,10 +119,8 @@ def main(argv=None) -> int:
     floors = [int(x) for x in a.floors.split(",")]
     intensities = a.intensities.split(",")
     records = a.records.split(",")
-    world = a.out / f"world_{a.preset}"
-    if not (world / "scene" / "scene.json").exists():
-        subprocess.run([str(ROOT / ".venv" / "bin" / "quake"), "world", a.preset, "--out", str(world)], check=True,
-                       capture_output=True)
+    from quake_addon.scanner.scan_jobs import world_scene
+    world = world_scene(a.preset, a.out / f"world_{a.preset}").parent
     cases = [(r, k, i) for r in records for i in intensities for k in floors]
     t0 = time.perf_counter()
     done = []

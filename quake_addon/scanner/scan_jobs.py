@@ -42,6 +42,14 @@ def run_world(spec_arg: str, out: Path) -> dict:
             "triangles": int(len(room.triangles))}
 
 
+def world_scene(spec_arg: str, out: Path) -> Path:
+    """The ground-truth scene-model folder of a preset or room spec under ``out`` (made once, then reused)."""
+    out = Path(out)
+    if not (out / "scene" / "scene.json").is_file():
+        run_world(spec_arg, out)
+    return out / "scene"
+
+
 def parse_spots(arg: str | None, room):
     """'auto', 'x,y;x,y;...' (metres, at the spec's scanner height) or None (the spec's own spots)."""
     from .world import auto_spots
