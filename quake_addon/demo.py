@@ -33,9 +33,9 @@ DEMO_KNET_STEM = SAMPLES / "quakes" / "AOM0051801241951"
 #: JMA's published figures for DEMO_RECORD
 JMA_PUBLISHED = {"a_gal": 127.85, "intensity": 5.1}
 DEMO_ROOM = "tiny"
-#: the demo's small fragility sweep (quake hazard): JMA 4 .. 7 in half steps, two directions, 10 s each
+#: the demo's small fragility sweep (quake hazard): JMA 4 .. 7 in half steps, the record as recorded, 10 s each
 DEMO_HAZARD_INTENSITIES = "4:7:0.5"
-DEMO_HAZARD_REPEATS = 2
+DEMO_HAZARD_REPEATS = 1
 DEMO_HAZARD_DURATION_S = 10.0
 DEMO_SPOTS = 2
 SCAN_ATTEMPTS = 3
@@ -165,8 +165,8 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
                            render="preview", frames=(1, 24), out_dir=out / "experience", progress=log)
     timings["experience_s"] = time.perf_counter() - t
 
-    step(11, f"hazard sheet: the reconstructed room at JMA {DEMO_HAZARD_INTENSITIES} x {DEMO_HAZARD_REPEATS} "
-             f"directions, {DEMO_HAZARD_DURATION_S:g} s each, on a Dask LocalCluster; then with the advice followed")
+    step(11, f"hazard sheet: the reconstructed room at JMA {DEMO_HAZARD_INTENSITIES}, {DEMO_HAZARD_REPEATS} "
+             f"direction(s), {DEMO_HAZARD_DURATION_S:g} s each, on a Dask LocalCluster; then with the advice followed")
     from .hazard.pipeline import run_hazard
     from .hazard.plan import SweepOptions, parse_intensities
     t = time.perf_counter()

@@ -152,7 +152,7 @@ def test_demo(capsys, tmp_path):
     assert (tmp_path / "demo" / "experience" / "experience.glb").stat().st_size > 10000
     # the hazard sheet of the reconstructed room: a 2-worker sweep, its rerun with the advice followed, the PDF
     hz = json.loads((tmp_path / "demo" / "hazard" / "hazard.json").read_text())
-    assert hz["runs"] == 14 and hz["sweep"]["engine"] == "local" and len(hz["objects"]) == 3
+    assert hz["runs"] == 7 and hz["sweep"]["engine"] == "local" and len(hz["objects"]) == 3
     assert hz["pdf"]["console_errors"] == [] and hz["pdf"]["broken_images"] == [] and 1 <= hz["pdf"]["pages"] <= 2
     assert "hazard/hazard.html" in html and "hazard/hazard.pdf" in html and "hazard_map.png" in html
 
