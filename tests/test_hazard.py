@@ -260,7 +260,7 @@ def test_scheduler_address_is_checked(sweep, tmp_path, monkeypatch):
 # --------------------------------------------------------------------------- the sheet, in a real browser
 def test_hazard_sheet_prints_in_chromium(sweep):
     from quake_addon.hazard.browser import print_pdf
-    from quake_addon.hazard.pipeline import analyse
+    from quake_addon.hazard.pipeline import analyse, rest_check
     from quake_addon.hazard.sheet import write_sheet
     out = sweep["tmp"] / "sheet"
     out.mkdir()
@@ -271,7 +271,8 @@ def test_hazard_sheet_prints_in_chromium(sweep):
     assert "counter" not in by_id and analysis["numbers"]["counter"] > 0
     summary = {"scene": "test room", "records": {"AA06EA01": ["AA06EA01.csv"]}, "intensities": INTENSITIES,
                "runs": 4, "options": {"repeats": 2, "duration_s": 5.0}, "objects": analysis["objects"],
-               "safe": analysis["safe"], "mitigation": None}
+               "safe": analysis["safe"], "mitigation": None, "rest_check": rest_check(results)}
+    assert summary["rest_check"]["runs_above"] == 0 and summary["rest_check"]["worst_mm"] < 1.0
     html_path = write_sheet(out, summary, analysis, None, title="Test room")
     text = html_path.read_text()
     assert "{" not in text.split("</style>")[1], "raw data on the page"

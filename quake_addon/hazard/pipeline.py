@@ -98,6 +98,15 @@ def worst_move(results: list[dict], object_id: str, design_intensity: float) -> 
     return {"m": round(float(best[0]), 3), "intensity": best[1], "above_design": bool(above and best[1] is not None)}
 
 
+def rest_check(results: list[dict], target_mm: float = 1.0) -> dict:
+    """The runs' rest checks (no excitation before the shake): the worst, and how many exceeded ``target_mm``.
+
+    A run whose objects creep at rest says less about the shaking; the sheet names them."""
+    worst = [float(r.get("rest_max_displacement_mm") or 0.0) for r in results]
+    return {"worst_mm": round(max(worst, default=0.0), 3), "target_mm": target_mm,
+            "runs_above": int(sum(w >= target_mm for w in worst))}
+
+
 def mitigated_bundle(bundle: Bundle, fix_ids: list[str]) -> Bundle:
     """The bundle with ``fixed: true`` on the named objects (the mitigation rerun's scene)."""
     data = json.loads(bundle.files["scene/scene.json"])
@@ -152,6 +161,7 @@ def run_hazard(scene_folder, records: list[str], intensities: list[float], optio
         "records": {name: [Path(r).name for r in rels] for name, rels in bundle.records.items()},
         "intensities": intensities, "options": dataclasses.asdict(options), "runs": len(runs),
         "sweep": sweep_info, "design_intensity": zone_params.design_intensity,
+        "rest_check": rest_check(results),
         "zone_parameters": dataclasses.asdict(zone_params),
         "objects": analysis["objects"], "safe": analysis["safe"],
         "mitigation": None if mit is None else {
@@ -177,4 +187,4 @@ def run_hazard(scene_folder, records: list[str], intensities: list[float], optio
     return summary
 
 
-__all__ = ["run_hazard", "plan", "analyse", "mitigated_bundle", "HAZARD_FORMAT"]
+__all__ = ["run_hazard", "plan", "analyse", "mitigated_bundle", "rest_check", "worst_move", "HAZARD_FORMAT"]

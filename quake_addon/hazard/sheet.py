@@ -310,6 +310,14 @@ def _mitigation_words(summary: dict, mit: dict | None) -> str:
             f"<b>{m['safe']['safe_area_m2']:.1f} m²</b> of {m['safe']['room_area_m2']:.1f} m².</p>")
 
 
+def _rest_words(summary: dict) -> str:
+    rc = summary.get("rest_check") or {}
+    if not rc.get("runs_above"):
+        return ""
+    return (f" In {rc['runs_above']} run(s) an object crept by {rc['worst_mm']:.1f} mm before any shaking (more "
+            f"than {rc['target_mm']:g} mm): read those objects' results with care.")
+
+
 def _curves_section(any_moving: bool) -> str:
     if not any_moving:
         return ""
@@ -378,7 +386,8 @@ from {min(ints):g} to {max(ints):g}{f', each from {reps} directions' if reps > 1
 of the strongest shaking each. An object “slides” when its base moves more than 2 cm, “topples” when it ends tilted
 more than 45°, “falls” when it drops by more than half its height or its lowest point drops more than 5 cm.
 The words of each class are the Japan Meteorological Agency's (“Tables explaining the JMA Seismic Intensity
-Scale”). Simulations are a guide, not a guarantee: secure what the sheet marks, and keep ways out clear.</p>
+Scale”).{_rest_words(summary)} Simulations are a guide, not a guarantee: secure what the sheet marks, and keep
+ways out clear.</p>
 </div>"""
     doc = (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>Hazard sheet: {_esc(name)}</title>"
            f"<style>{CSS}</style></head><body>{page1}{page2}</body></html>\n")
