@@ -4,4 +4,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export QUAKE_GLTF_VALIDATOR_DIR="$PWD/.venv/node"
-exec .venv/bin/python -m pytest -n 2 -p no:cacheprovider "$@"
+# loadgroup: tests marked xdist_group share one worker (and its module fixtures); the rest as -n 2 alone
+exec .venv/bin/python -m pytest -n 2 --dist loadgroup -p no:cacheprovider "$@"

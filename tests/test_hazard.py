@@ -31,6 +31,9 @@ from quake_addon.hazard.engine import run_sweep
 from quake_addon.hazard.plan import SweepOptions, make_bundle, parse_intensities, plan_runs, repeat_azimuths
 from quake_addon.hazard.zones import RoomGrid, ZoneParams, safe_places
 
+# one xdist worker runs this module, so the serial reference sweep (module fixture) is made once
+pytestmark = pytest.mark.xdist_group("hazard")
+
 RECORD = str(bf.JMA_RECORD)
 INTENSITIES = [4.4, 6.5]
 OPTIONS = SweepOptions(duration_s=5.0, stability_s=2.0, settle_s=1.0, repeats=2, seed=3)
