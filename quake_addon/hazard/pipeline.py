@@ -34,7 +34,7 @@ from .advice import object_advice, object_shape
 from .engine import run_sweep
 from .fragility import object_fragility
 from .plan import Bundle, SweepOptions, make_bundle, plan_runs
-from .zones import RoomGrid, ZoneParams, landings, object_reach, safe_places
+from .zones import RoomGrid, ZoneParams, landings, object_reach, run_intensity, safe_places
 
 HAZARD_FORMAT, HAZARD_VERSION = "quake-hazard", 1
 
@@ -87,8 +87,8 @@ def worst_move(results: list[dict], object_id: str, design_intensity: float) -> 
 
     {"m": metres (any point of it), "intensity": of that run, "above_design": bool}
     """
-    rows = sorted(((float(r.get("achieved_intensity") or r["intensity"]), r["objects"][object_id])
-                   for r in results if object_id in r["objects"]), key=lambda t: t[0])
+    rows = sorted(((run_intensity(r), r["objects"][object_id]) for r in results if object_id in r["objects"]),
+                  key=lambda t: t[0])
     within = [(o["max_displacement_m"], i) for i, o in rows if i <= design_intensity]
     best = max(within, default=(0.0, None))
     above = best[0] < 0.02

@@ -211,10 +211,7 @@ def _ranges(numbers: list[int]) -> str:
 
 
 def _numbers(group: list[dict]) -> str:
-    n = [o["number"] for o in group]
-    if len(n) > 2 and n == list(range(n[0], n[-1] + 1)):
-        return f"{n[0]}–{n[-1]}"
-    return ", ".join(str(x) for x in n)
+    return _ranges([o["number"] for o in group])
 
 
 def _group_name(group: list[dict]) -> str:

@@ -73,12 +73,13 @@ def object_reach(grid: RoomGrid, runs: list[dict], object_id: str, design_intens
         if o is None:
             continue
         mask |= grid.polygon_mask(o["footprint_start"])
-        if o["moved"] and _intensity(r) <= design_intensity:
+        if o["moved"] and run_intensity(r) <= design_intensity:
             mask |= grid.polygon_mask(o["swept"])
     return mask
 
 
-def _intensity(r: dict) -> float:
+def run_intensity(r: dict) -> float:
+    """The intensity a run reached (its target where a result lacks it)."""
     return float(r["achieved_intensity"] if r.get("achieved_intensity") is not None else r["intensity"])
 
 
@@ -88,7 +89,7 @@ def landings(runs: list[dict], object_id: str) -> list[dict]:
     for r in runs:
         o = r["objects"].get(object_id)
         if o is not None and o["moved"]:
-            out.append({"xy": o["final_xy"], "intensity": _intensity(r), "toppled": o["toppled"], "fell": o["fell"],
+            out.append({"xy": o["final_xy"], "intensity": run_intensity(r), "toppled": o["toppled"], "fell": o["fell"],
                         "slid": o["slid"]})
     return out
 
@@ -130,4 +131,4 @@ def safe_places(grid: RoomGrid, reach_masks: list[np.ndarray], params: ZoneParam
             "room_area_m2": round(room_area, 2)}
 
 
-__all__ = ["RoomGrid", "ZoneParams", "object_reach", "landings", "safe_places", "DESIGN_INTENSITY"]
+__all__ = ["RoomGrid", "ZoneParams", "object_reach", "landings", "safe_places", "run_intensity", "DESIGN_INTENSITY"]
