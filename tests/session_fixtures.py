@@ -236,11 +236,19 @@ def copy_session(src, dst) -> Path:
 
 
 def session_cache_root(request) -> Path:
-    """pytest's cache folder (kept between runs) or, with the cache disabled, a per-run temp folder."""
+    """pytest's cache folder (kept between runs) or, with the cache disabled, a per-run temp folder.
+
+    The per-run folder is shared by the run's xdist workers (their base temp folders' parent), so
+    ``cached_session``'s lock makes each session once per run, not once per worker."""
     cache = getattr(request.config, "cache", None)
     if cache is not None:
         return Path(cache.mkdir("quake_scan_sessions"))
-    return Path(request.getfixturevalue("tmp_path_factory").mktemp("quake_scan_sessions"))
+    base = request.getfixturevalue("tmp_path_factory").getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent
+    root = base / "quake_scan_sessions"
+    root.mkdir(parents=True, exist_ok=True)
+    return root
 
 
 FULL_TINY = dict(preset="tiny", turn_deg=360.0, scanline_step_deg=0.5, frame_step_deg=5.0, seed=0,
