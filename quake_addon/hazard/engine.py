@@ -60,12 +60,12 @@ class _Progress:
     def __init__(self, total: int, cached: int, say):
         self.total, self.done, self.say, self.t0 = total, cached, say, time.perf_counter()
 
-    def one(self, spec: RunSpec, result: dict, where: str) -> None:
+    def one(self, spec: RunSpec, result: dict) -> None:
         self.done += 1
         c = result.get("counts") or {}
         self.say(f"hazard: run {self.done}/{self.total} {spec.record} at {spec.intensity:g} (repeat {spec.repeat}, "
                  f"azimuth {spec.azimuth_deg:g}°): {c.get('slid', 0)} slid, {c.get('toppled', 0)} toppled, "
-                 f"{c.get('fell', 0)} fell; {result.get('wall_s', 0):.1f} s{where}")
+                 f"{c.get('fell', 0)} fell; {result.get('wall_s', 0):.1f} s")
 
 
 def _store(cache_dir: Path, spec: RunSpec, result: dict, results: dict) -> None:
@@ -116,7 +116,7 @@ def run_sweep(runs: list[RunSpec], bundle: Bundle, options: SweepOptions, cache_
                 failed.append(str(exc))
                 continue
             _store(cache_dir, spec, res, results)
-            prog.one(spec, res, "")
+            prog.one(spec, res)
     elif todo:
         info = _run_on_dask(todo, bundle, options, cache_dir, results, failed, prog, scheduler=scheduler,
                             workers=workers, client=client)
@@ -173,7 +173,7 @@ def _run_on_dask(todo, bundle, options, cache_dir, results, failed, prog, *, sch
                               f"{exc.__class__.__name__}: {exc}")
                 continue
             _store(cache_dir, spec, res, results)
-            prog.one(spec, res, "")
+            prog.one(spec, res)
         return {"engine": engine, "workers": n_workers}
     finally:
         if own_client:

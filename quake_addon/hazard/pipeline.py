@@ -26,8 +26,6 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-
 from ..atomic import json_safe, write_json_atomic
 from ..errors import QuakeError
 from .advice import object_advice, object_shape
