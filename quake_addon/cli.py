@@ -391,6 +391,21 @@ def cmd_hazard(args) -> int:
     return 0
 
 
+def cmd_serve(args) -> int:
+    from .player import make_server, player_url
+    server = make_server(args.experience, host=args.host, port=args.port, quiet=not args.verbose)
+    _log(f"serving {args.experience} with the web player (Ctrl-C stops):\n"
+         f"  baked: {player_url(server)}\n  live physics: {player_url(server, 'live')}")
+    if args.open:
+        import webbrowser
+        webbrowser.open(player_url(server))
+    try:
+        server.serve_forever()
+    finally:
+        server.server_close()
+    return 0
+
+
 def cmd_demo(args) -> int:
     from .demo import run_demo
     # Blender prints render and exporter messages on file descriptor 1: keep stdout for our result
@@ -538,6 +553,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     add_building_args(s)
     s.set_defaults(func=cmd_hazard)
+
+    s = sub.add_parser("serve", help="serve an experience folder with the web player (three.js + WebXR, "
+                                     "baked or live physics) on local HTTP")
+    s.add_argument("experience", metavar="EXPERIENCE", help="experience folder (quake build --out)")
+    s.add_argument("--port", type=int, default=8000, help="TCP port (default %(default)s; 0: any free port)")
+    s.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default %(default)s; 0.0.0.0 for other machines)")
+    s.add_argument("--open", action="store_true", help="open the player in the default browser")
+    s.add_argument("--verbose", action="store_true", help="log every request")
+    s.set_defaults(func=cmd_serve)
 
     s = sub.add_parser("demo", help="run the main job on the bundled samples, writing plots and a report")
     s.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")

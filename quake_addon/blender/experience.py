@@ -20,9 +20,13 @@ experience folder:
 4. the viewer (:mod:`.viewer`): placed automatically, head shake from the
    room displacement through the torso model, stereo HMD camera; then
    ``experience.blend`` is saved again (with the HMD render settings of the
-   ``final`` preset) and ``experience.glb`` re-exported with the camera and
-   its head shake as a translation channel of the one animation (OMI
-   physics kept);
+   ``final`` preset) and the glTF written in two variants
+   (:func:`write_experience_gltf`, :mod:`quake_addon.gltf.experience`):
+   ``experience.glb`` (baked: kinematic bodies follow the animation) and
+   ``experience_live.glb`` (live: dynamic bodies, the room a kinematic body
+   moved by the ground displacement), both with the camera's head shake as
+   a translation channel, the mix as an audio emitter (``audio.mp3`` beside
+   ``audio.wav``) and spot stand-ins for area lights;
 5. frames if asked (:mod:`.render`): ``frames/<preset>/frame_NNNNNN.png``
    and, for the preview, ``preview.mp4`` with the mixed sound;
 6. ``summary.json`` updated last (atomically): ``impacts`` (count),
@@ -61,7 +65,8 @@ DEFAULT_SOUNDS = REPO_ROOT / "samples" / "sounds"
 RULES = ("plausible", "thesis")
 POSTURES = ("seated", "standing")
 RENDERS = ("none", "preview", "final")
-FILES = {"motion": "motion.npz", "audio": "audio.wav", "preview": "preview.mp4", "library": "sound_library"}
+FILES = {"motion": "motion.npz", "audio": "audio.wav", "audio_mp3": "audio.mp3", "preview": "preview.mp4",
+         "library": "sound_library", "glb": "experience.glb", "glb_live": "experience_live.glb"}
 EXIT_ERROR, EXIT_USAGE, EXIT_INTERNAL = 1, 2, 70
 
 
@@ -142,56 +147,43 @@ def load_or_extract_library(sounds_dir, cache_dir, say=lambda m: None):
 # --------------------------------------------------------------------------
 # glTF: the camera's head shake as a translation channel
 # --------------------------------------------------------------------------
-def add_camera_translation(glb_path, node_name: str, times, positions) -> bool:
-    """Add a LINEAR translation channel for ``node_name`` to the GLB's first animation (atomically).
+def write_experience_gltf(out_dir: Path, doc: dict, binary: bytes, *, camera: str, times, camera_positions,
+                          room_displacement, audio_uri: str, audio_duration_s) -> dict[str, Path]:
+    """Write ``experience.glb`` (baked) and ``experience_live.glb`` (live) from the exported document.
 
-    The exporter already wrote the camera node's rotation (with glTF's
-    camera axis correction); only its translation moves.  Returns False
-    when the GLB has no such node.
+    The camera's translation channel (eye point + head lag), the room as one
+    body with its shell, lights and camera, the mixed sound as a global audio
+    emitter, the viewer extras in glTF axes, loader-safe names
+    (:mod:`quake_addon.gltf.experience`).
     """
-    from ..atomic import atomic_path
-    from .export_gltf import read_glb, write_glb
+    from ..gltf.animation import add_translation_channel
+    from ..gltf.experience import (add_audio_emitter, baked_variant, gather_room, live_variant,
+                                   loader_safe_names, viewer_extras_gltf)
+    from ..gltf.glb import node_index
+    from .export_gltf import write_glb_file
 
-    glb_path = Path(glb_path)
-    doc, binary = read_glb(glb_path.read_bytes())
-    nodes = doc.get("nodes", [])
-    ni = next((i for i, n in enumerate(nodes) if n.get("name") == node_name), None)
-    if ni is None:
-        return False
-    p = np.asarray(positions, np.float64)
-    pg = np.stack([p[:, 0], p[:, 2], -p[:, 1]], axis=1).astype(np.float32)   # Z up -> Y up
-    t = np.asarray(times, np.float32)
-    buf = bytearray(binary)
-    if not doc.get("buffers"):
-        doc["buffers"] = [{"byteLength": 0}]
-    views = doc.setdefault("bufferViews", [])
-    accs = doc.setdefault("accessors", [])
-
-    def accessor(a: np.ndarray, kind: str, bounds: bool) -> int:
-        buf.extend(b"\0" * (-len(buf) % 4))
-        views.append({"buffer": 0, "byteOffset": len(buf), "byteLength": a.nbytes})
-        buf.extend(a.tobytes())
-        spec = {"bufferView": len(views) - 1, "componentType": 5126, "count": int(len(a)), "type": kind}
-        if bounds:
-            flat = a.reshape(len(a), -1)
-            spec["min"] = [float(x) for x in flat.min(axis=0)]
-            spec["max"] = [float(x) for x in flat.max(axis=0)]
-        accs.append(spec)
-        return len(accs) - 1
-
-    nodes[ni]["translation"] = [float(x) for x in pg[0]]
-    nodes[ni].pop("matrix", None)
-    anims = doc.setdefault("animations", [])
-    if not anims:
-        anims.append({"name": "Experience", "samplers": [], "channels": []})
-    anim = anims[0]
-    anim["samplers"].append({"input": accessor(t, "SCALAR", True), "output": accessor(pg, "VEC3", False),
-                             "interpolation": "LINEAR"})
-    anim["channels"].append({"sampler": len(anim["samplers"]) - 1, "target": {"node": ni, "path": "translation"}})
-    doc["buffers"][0]["byteLength"] = len(buf)
-    with atomic_path(glb_path) as tmp:
-        tmp.write_bytes(write_glb(doc, bytes(buf)))
-    return True
+    cam = node_index(doc, camera)
+    if cam is not None:
+        doc, binary = add_translation_channel(doc, binary, cam, times, camera_positions)
+    room_nodes = [n.get("name") for n in doc["nodes"]
+                  if n.get("name") in (camera, "Room.shell") or str(n.get("name", "")).startswith("Light.")]
+    room = gather_room(doc, room_nodes)
+    add_audio_emitter(doc, audio_uri, duration_s=audio_duration_s)
+    if "viewer" in doc.get("extras", {}):
+        doc["extras"]["viewer"] = viewer_extras_gltf(doc["extras"]["viewer"])
+    baked = baked_variant(doc)
+    files = {"glb": out_dir / FILES["glb"]}
+    variants = [(files["glb"], baked, binary)]
+    if room is not None:
+        live, live_bin = live_variant(doc, binary, room, times, room_displacement)
+        files["glb_live"] = out_dir / FILES["glb_live"]
+        variants.append((files["glb_live"], live, live_bin))
+    for path, d, b in variants:
+        mapping = loader_safe_names(d)
+        if "viewer" in d.get("extras", {}):
+            d["extras"]["viewer"]["camera"] = mapping.get(d["extras"]["viewer"].get("camera"), camera)
+        write_glb_file(path, d, b)
+    return files
 
 
 # --------------------------------------------------------------------------
@@ -274,7 +266,8 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
     if not rebuild and summary_path.is_file() and (out_dir / "experience.blend").is_file():
         try:
             old = json.loads(summary_path.read_text())
-            reuse = old.get("inputs_sha256") == fingerprint and old.get("viewer") is not None
+            reuse = (old.get("inputs_sha256") == fingerprint and old.get("viewer") is not None
+                     and all((out_dir / FILES[k]).is_file() for k in ("glb", "glb_live", "audio_mp3")))
         except (OSError, ValueError):
             reuse = False
 
@@ -339,7 +332,8 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intens
     from ..seismic.motion import MotionParameters, make_motion, resample, save_motion
     from ..seismic.readers import load_record
     from . import render as rnd
-    from .export_gltf import export_glb
+    from ..audio.wav import read_audio, write_mp3
+    from .export_gltf import export_glb_document
     from .recording import load_trajectories
     from .session import run_build, save_blend
     from .viewer import (CAMERA_NAME, apply_viewer, floor_displacement_at_frames, head_motion, HeadModel,
@@ -415,6 +409,8 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intens
     audio_path = out_dir / FILES["audio"]
     mix_fig = write_mix(audio_path, rumble, plan, library, frame_rate=fps, n_frames=n_frames,
                         plan_report=plan.report)
+    mix, mix_rate = read_audio(audio_path)
+    write_mp3(out_dir / FILES["audio_mp3"], mix, mix_rate)
     wall["audio"] = time.perf_counter() - t
     say(f"audio: {len(impacts)} impacts, {len(plan)} sounds played ({rule} rule), peak "
         f"{mix_fig.get('peak_dbfs') or -math.inf:.1f} dBFS, {mix_fig['duration_s']:.2f} s")
@@ -436,13 +432,16 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intens
                                 "(effective gravity g - a_room), so the room does not move"},
               "viewer": {"camera": cam.name, **pose.to_dict(),
                          "note": "camera translation = eye point + head lag behind the floor (torso model)"}}
-    glb = out_dir / "experience.glb"
-    export_glb(glb, scene=scene, extras=extras,
-               recorded={"names": [ids[o] for o in dyn], "times": times, "positions": traj["positions"][:, dyn],
-                         "quaternions": traj["quaternions"][:, dyn]})
-    cam_in_glb = add_camera_translation(glb, CAMERA_NAME, times, np.asarray(pose.position)[None] + offsets)
+    doc, binary = export_glb_document(
+        scene=scene, extras=extras,
+        recorded={"names": [ids[o] for o in dyn], "times": times, "positions": traj["positions"][:, dyn],
+                  "quaternions": traj["quaternions"][:, dyn]})
+    files = write_experience_gltf(out_dir, doc, binary, camera=CAMERA_NAME, times=times,
+                                  camera_positions=np.asarray(pose.position)[None] + offsets,
+                                  room_displacement=floor_d, audio_uri=FILES["audio_mp3"],
+                                  audio_duration_s=mix_fig.get("duration_s"))
     wall["viewer_export"] = time.perf_counter() - t
-    say(f"saved: experience.blend, experience.glb (camera animated: {cam_in_glb})")
+    say(f"saved: experience.blend, {', '.join(p.name for p in files.values())}")
 
     # summary
     peak = np.max(np.abs(offsets), axis=0) if len(offsets) else np.zeros(3)
@@ -466,6 +465,8 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intens
                                                                if k != "parameters"},
                         "library": lib_info, "collisions": mix_fig.get("collisions")}
     summary.setdefault("files", {}).update({"motion": str(motion_path), "audio": str(audio_path),
+                                            "audio_mp3": str(out_dir / FILES["audio_mp3"]),
+                                            **{k: str(v) for k, v in files.items()},
                                             "sound_library": str(out_dir / FILES["library"])})
     summary["wall_s"] = wall
     return summary, scene
@@ -612,4 +613,4 @@ def main(argv: list[str] | None = None, prog: str = "quake build") -> int:
 
 
 __all__ = ["build_experience", "main", "run_cli", "run_args", "add_build_arguments", "build_parser", "json_payload",
-           "inputs_fingerprint", "load_or_extract_library", "add_camera_translation", "DEFAULT_SOUNDS"]
+           "inputs_fingerprint", "load_or_extract_library", "write_experience_gltf", "DEFAULT_SOUNDS"]

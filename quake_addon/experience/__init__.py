@@ -1,0 +1,1 @@
+"""What happened in an experience, without Blender: outcome classification (moved/slid/toppled/fell)."""
