@@ -1,6 +1,7 @@
 // Simulate an experience_live.glb in node with Rapier (the player's live mode, without rendering).
 // Usage: node player/sim_node.mjs experience_live.glb [--out result.json] [--rate 60] [--seconds S] [--iterations N]
-// Writes the bodies' poses (glTF axes) at --rate Hz and the physics step times (ms, one core).
+// Writes the bodies' poses and the room's translation (glTF world axes) at --rate Hz and the physics step times
+// (ms, one core).
 import fs from 'node:fs';
 import RAPIER from '@dimforge/rapier3d-compat';
 import { parseGlb } from './glb.js';
@@ -33,12 +34,14 @@ if (!sim.room) {
 const seconds = Number(arg('--seconds', animationDuration(gltf)));
 const every = Math.max(1, Math.round(1 / (Number(arg('--rate', 60)) * STEP_S)));
 const out = { file, step_s: STEP_S, sample_every_steps: every, names: sim.bodies.map((b) => b.name), times: [],
-              translations: [], rotations: [], step_ms: [] };
+              translations: [], rotations: [], room_translations: [], step_ms: [] };
 const record = () => {
   const poses = sim.poses();
   out.times.push(sim.time);
   out.translations.push(poses.map((p) => p.translation));
   out.rotations.push(poses.map((p) => p.rotation));
+  const r = sim.room.translation();
+  out.room_translations.push([r.x, r.y, r.z]);
 };
 record();
 const n = Math.round(seconds / STEP_S);

@@ -42,9 +42,20 @@ install_validator() {
   fi
 }
 
+install_player() {
+  # the web player's JavaScript (three.js, Rapier), pinned by player/package-lock.json, into player/node_modules
+  local want; want="$(sha256sum player/package-lock.json | cut -d' ' -f1)"
+  if [ ! -f player/node_modules/.installed ] || [ "$(cat player/node_modules/.installed)" != "$want" ]; then
+    echo "setup: installing the web player's packages (npm ci in player/)" >&2
+    npm ci --silent --no-audit --no-fund --prefix player >/dev/null
+    echo "$want" > player/node_modules/.installed
+  fi
+}
+
 stamp_now="$(cat requirements/lock.txt pyproject.toml | sha256sum | cut -d' ' -f1) $("$PY" -c 'import sys;print(sys.version.split()[0])')"
 if [ -x .venv/bin/python ] && [ -f .venv/.setup-stamp ] && [ "$(cat .venv/.setup-stamp)" = "$stamp_now" ]; then
   install_validator
+  install_player
   exit 0
 fi
 echo "setup: creating .venv with $("$PY" --version) (pinned packages, about a minute)" >&2
@@ -60,4 +71,5 @@ sed -i "s#$(pwd)/.venv.partial#$(pwd)/.venv#g" .venv/bin/* 2>/dev/null || true
   || { echo "setup: the environment in .venv does not import; see the messages above" >&2; exit 1; }
 echo "$stamp_now" > .venv/.setup-stamp
 install_validator
+install_player
 echo "setup: .venv ready" >&2

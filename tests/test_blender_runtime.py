@@ -18,11 +18,10 @@ import numpy as np
 import pytest
 
 import blender_fixtures as bf
-from conftest import ROOT
+from conftest import ROOT, validator_dir
 
 pytestmark = pytest.mark.bpy
 TESTS = Path(__file__).resolve().parent
-VALIDATOR_VERSION = "2.0.0-dev.3.10"
 
 
 def run_bpy(code: str, tmp_path: Path, timeout: float = 300) -> dict:
@@ -50,23 +49,6 @@ def motions(tmp_path_factory) -> dict:
     # intensity 3 at 120 Hz: the build resamples it to the 60 fps frame rate
     return {"3": bf.quake_motion(d / "i3.npz", "3", rate_hz=120.0),
             "6+": bf.quake_motion(d / "i6p.npz", "6+", rate_hz=60.0)}
-
-
-def validator_dir() -> Path:
-    """The npm gltf-validator, installed on first use (skip when node/npm cannot provide it)."""
-    where = Path(os.environ.get("QUAKE_GLTF_VALIDATOR_DIR", Path.home() / ".cache" / "quake-addon" / "node"))
-    if (where / "node_modules" / "gltf-validator").is_dir() and shutil.which("node"):
-        return where
-    if not (shutil.which("node") and shutil.which("npm")):
-        if os.environ.get("CI"):      # scripts/setup.sh installs node and the validator: CI must have them
-            pytest.fail("node/npm missing although scripts/setup.sh installs them")
-        pytest.skip("node/npm not available for the glTF validator")
-    where.mkdir(parents=True, exist_ok=True)
-    r = subprocess.run(["npm", "install", "--prefix", str(where), f"gltf-validator@{VALIDATOR_VERSION}"],
-                       capture_output=True, text=True, timeout=300)
-    if r.returncode != 0:
-        pytest.skip(f"cannot install gltf-validator: {r.stderr[-500:]}")
-    return where
 
 
 # --------------------------------------------------------------------------

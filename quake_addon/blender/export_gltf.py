@@ -44,6 +44,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..gltf.animation import add_recorded_animation, needed_keys
 from ..gltf.experience import add_area_light_standins, baked_variant, loader_safe_names
+from ..gltf.validator import validate_glb  # noqa: F401  (re-exported)
 from ..gltf.glb import (GlbBuilder, box_size_gltf, read_glb, to_gltf_quat, to_gltf_vec, to_gltf_vecs, write_glb)
 from ..scene_model.contact import material_friction
 
@@ -204,22 +205,6 @@ def export_glb(path, *, scene=None, extras: dict | None = None, cameras: bool = 
     doc = baked_variant(doc)
     loader_safe_names(doc)
     return write_glb_file(path, doc, binary)
-
-
-def validate_glb(path, validator_dir, *, script=None, timeout_s: float = 120.0) -> dict:
-    """Run the Khronos glTF Validator (npm ``gltf-validator`` under ``validator_dir``) on a file.
-
-    Returns the validator's report (``issues.numErrors`` etc.).  Needs node.
-    """
-    import os
-    import subprocess
-
-    script = Path(script) if script else Path(__file__).resolve().parents[2] / "scripts" / "validate_gltf.js"
-    env = dict(os.environ, NODE_PATH=str(Path(validator_dir) / "node_modules"))
-    r = subprocess.run(["node", str(script), str(path)], capture_output=True, text=True, timeout=timeout_s, env=env)
-    if r.returncode not in (0, 1) or not r.stdout.strip():
-        raise RuntimeError(f"glTF validator failed (exit {r.returncode}): {r.stderr[-2000:]}")
-    return json.loads(r.stdout)
 
 
 __all__ = ["export_glb", "export_glb_document", "write_glb_file", "area_lights", "add_physics_extensions",

@@ -67,12 +67,15 @@ def compare_with_bake(trajectories: dict, live: dict) -> dict:
 
     ``trajectories``: ``trajectories.npz`` as a dict; ``live``: the result
     of :func:`run_live_simulation`.  Both are judged from their first row (the
-    settled pose) with the same thresholds and body points.
+    settled pose) with the same thresholds and body points; the live poses
+    in the room's frame (the room's translation taken off).
     """
     ids = [str(x) for x in trajectories["object_ids"]]
     dyn = [o for o in range(len(ids)) if bool(trajectories["dynamic"][o])]
     names = list(live["names"])
-    pos_l, quat_l = gltf_to_scene(live["translations"], live["rotations"])
+    # the live room moves with the ground: judge the bodies in the room's frame, as the bake ran
+    room = np.asarray(live.get("room_translations", np.zeros((len(live["times"]), 3))), np.float64)
+    pos_l, quat_l = gltf_to_scene(np.asarray(live["translations"], np.float64) - room[:, None, :], live["rotations"])
     rows = []
     for o in dyn:
         if ids[o] not in names:
