@@ -73,6 +73,22 @@ def _hazard_words(hazard: dict) -> str:
             f"{len(hazard['safe']['places'])} safe place(s) to take cover.")
 
 
+def demo_player_snapshot(experience, png, log) -> dict:
+    """A few seconds of the live mode in Chromium, as a picture for the report (skipped, said why, without it)."""
+    from .errors import QuakeError
+    from .player import player_snapshot
+    try:
+        shot = player_snapshot(experience, png, mode="live", play_s=3.0)
+    except (QuakeError, ImportError) as exc:
+        log(f"  player snapshot skipped: {exc}")
+        return {"skipped": str(exc)}
+    st = shot["state"]
+    log(f"  player: {st['frames']} frames, picture within {1000 * st['syncMaxS']:.1f} ms of the sound, "
+        f"{st['steps']} physics steps of {st['stepMs']['mean']:.2f} ms"
+        + (f"; console errors: {shot['console_errors']}" if shot["console_errors"] else ""))
+    return shot
+
+
 def run_demo(out: Path, intensity="6-", log=print) -> dict:
     from .audio.ground_rumble import RumbleParameters, rumble_from_record
     from .audio.wav import write_wav
@@ -85,7 +101,7 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
         raise QuakeError("bundled sample record missing (is this a complete clone?)", DEMO_RECORD)
     out.mkdir(parents=True, exist_ok=True)
     timings = {}
-    steps = 12
+    steps = 13
 
     def step(i, text):
         log(f"[{i}/{steps}] {text}")
@@ -165,7 +181,12 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
                            render="preview", frames=(1, 24), out_dir=out / "experience", progress=log)
     timings["experience_s"] = time.perf_counter() - t
 
-    step(11, f"hazard sheet: the reconstructed room at JMA {DEMO_HAZARD_INTENSITIES}, {DEMO_HAZARD_REPEATS} "
+    step(11, "player: the experience in the web player (three.js in headless Chromium), live physics")
+    t = time.perf_counter()
+    player = demo_player_snapshot(out / "experience", out / "player.png", log)
+    timings["player_s"] = time.perf_counter() - t
+
+    step(12, f"hazard sheet: the reconstructed room at JMA {DEMO_HAZARD_INTENSITIES}, {DEMO_HAZARD_REPEATS} "
              f"direction(s), {DEMO_HAZARD_DURATION_S:g} s each, on a Dask LocalCluster; then with the advice followed")
     from .hazard.pipeline import run_hazard
     from .hazard.plan import SweepOptions, parse_intensities
@@ -176,7 +197,7 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
                         progress=log)
     timings["hazard_s"] = time.perf_counter() - t
 
-    step(12, "report")
+    step(13, "report")
     mi = motion.info
     headline = (f"{rec.station_name or rec.station_code}: intensity {res.intensity:.1f} "
                 f"(JMA publishes {JMA_PUBLISHED['intensity']}), a = {res.a_gal:.2f} gal "
@@ -201,6 +222,7 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
                                "objects": {k: v for k, v in err.get("objects", {}).items() if k != "iou"}}},
         "experience": {k: exp.get(k) for k in ("quake", "rest_max_displacement_mm", "counts", "impacts",
                                               "sounds_played", "viewer", "render")},
+        "player": {k: player.get(k) for k in ("state", "console_errors", "screenshot", "skipped") if k in player},
         "hazard": {"headline": _hazard_words(hazard), **{k: hazard.get(k) for k in ("runs", "sweep", "safe", "files",
                                                                                      "wall_s")}},
         "files": {
@@ -258,11 +280,21 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
          f"<p>{_storey_words(exp.get('quake') or {})}</p>"
          f"<p>{exp.get('counts')}; {exp.get('impacts')} impacts, {exp.get('sounds_played')} sounds played; "
          f"rest check before shaking: worst {exp.get('rest_max_displacement_mm', 0):.2f} mm. "
-         f"<a href='experience/experience.glb'>experience.glb</a>, <a href='experience/audio.wav'>audio.wav</a>, "
-         f"<a href='experience/preview.mp4'>preview.mp4</a>.</p>"
+         f"<a href='experience/preview.mp4'>preview.mp4</a>, <a href='experience/audio.wav'>audio.wav</a>.</p>"
          "<table><tr><th>object</th><th>max move (cm)</th><th>slid</th><th>toppled</th><th>fell</th></tr>"
          + outcome_rows + "</table>",
          [str(frames[len(frames) // 2].relative_to(out))] if frames else []),
+        ("Play it anywhere",
+         "<p>In a browser or a headset's browser (WebXR), baked or with live physics: "
+         f"<code>quake serve {out / 'experience'}</code>, then open the address it prints. "
+         "For game engines: <a href='experience/experience.glb'>experience.glb</a> (baked: kinematic bodies follow "
+         "the animation) and <a href='experience/experience_live.glb'>experience_live.glb</a> (live: dynamic "
+         "bodies, the room shaken by the ground motion), both with OMI physics, lights and the sound "
+         "(<a href='experience/audio.mp3'>audio.mp3</a>) as a KHR_audio_emitter.</p>"
+         + (f"<p>The player in Chromium after {player.get('state', {}).get('animTime', 0):.1f} s "
+            f"({player.get('state', {}).get('clock')} clock).</p>" if player.get("screenshot") else
+            f"<p>(No player snapshot: {player.get('skipped')}.)</p>"),
+         ["player.png"] if player.get("screenshot") else []),
         ("Hazard sheet",
          f"<p>{_hazard_words(hazard)} The sheet for teachers and staff: <a href='hazard/hazard.html'>hazard.html</a>, "
          "printable <a href='hazard/hazard.pdf'>hazard.pdf</a>.</p>",

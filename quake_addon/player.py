@@ -94,4 +94,51 @@ def serve_in_thread(experience_dir, **kwargs):
     return server
 
 
-__all__ = ["make_server", "serve_in_thread", "player_url", "check_player", "check_experience", "PLAYER_DIR"]
+#: Chromium flags for headless playback: WebGL on SwiftShader (no GPU needed), sound without a click
+CHROMIUM_ARGS = ("--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                 "--autoplay-policy=no-user-gesture-required")
+
+
+def player_snapshot(experience_dir, png, *, mode: str = "baked", play_s: float = 3.0, timeout_s: float = 120.0,
+                    viewport=(960, 540)) -> dict:
+    """Play ``experience_dir`` in headless Chromium for ``play_s`` s and save a screenshot to ``png``.
+
+    Returns the player's state (``window.quakePlayer``) and the console
+    errors; raises a QuakeError when the page does not load.
+    """
+    from playwright.sync_api import Error as PlaywrightError, sync_playwright
+
+    from .atomic import atomic_path
+    from .hazard.browser import chromium_path
+    server = serve_in_thread(experience_dir, port=0)
+    errors: list[str] = []
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=chromium_path(), headless=True, args=list(CHROMIUM_ARGS),
+                                         timeout=timeout_s * 1000)
+            try:
+                page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
+                page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+                page.on("pageerror", lambda e: errors.append(str(e)))
+                page.goto(player_url(server, mode), timeout=timeout_s * 1000)
+                page.wait_for_function("window.quakePlayer && (window.quakePlayer.ready || "
+                                       "window.quakePlayer.errors.length > 0)", timeout=timeout_s * 1000)
+                page.click("#play")
+                page.wait_for_function(f"window.quakePlayer.animTime >= {float(play_s)} || "
+                                       "window.quakePlayer.finished || window.quakePlayer.errors.length > 0",
+                                       timeout=timeout_s * 1000)
+                state = page.evaluate("window.quakePlayer")
+                with atomic_path(png) as tmp:
+                    page.screenshot(path=str(tmp))
+            finally:
+                browser.close()
+    except PlaywrightError as exc:
+        raise QuakeError(f"the player did not run in Chromium: {str(exc).splitlines()[0]}", experience_dir) from None
+    finally:
+        server.shutdown()
+        server.server_close()
+    state.pop("frameTimes", None)
+    return {"state": state, "console_errors": errors, "screenshot": str(png)}
+
+
+__all__ = ["player_snapshot", "CHROMIUM_ARGS", "make_server", "serve_in_thread", "player_url", "check_player", "check_experience", "PLAYER_DIR"]

@@ -169,7 +169,8 @@ def test_glb_contents(room, motions, tmp_path):
     nodes = doc["nodes"]
     by_name = {n["name"]: n for n in nodes}
     body = by_name["ornament"]["extensions"]["OMI_physics_body"]["motion"]
-    assert body["type"] == "dynamic" and body["mass"] == pytest.approx(0.7, rel=1e-6)
+    # the baked file: bodies follow the animation (kinematic), their mass kept for reference
+    assert body["type"] == "kinematic" and body["mass"] == pytest.approx(0.7, rel=1e-6)
     assert body["linearVelocity"] == [0, 0, 0] and body["angularVelocity"] == [0, 0, 0]
     # ornament: 0.05 x 0.05 x 0.4 box, its Z edge becomes glTF's Y
     (child,) = by_name["ornament"]["children"]
@@ -179,14 +180,19 @@ def test_glb_contents(room, motions, tmp_path):
     (vchild,) = by_name["vase"]["children"]
     vshape = shapes[nodes[vchild]["extensions"]["OMI_physics_body"]["collider"]["shape"]]
     assert vshape["type"] == "convex" and 0 <= vshape["convex"]["mesh"] < len(doc["meshes"])
-    room_node = by_name["Room.colliders"]
+    room_node = by_name["Room"]
     assert room_node["extensions"]["OMI_physics_body"]["motion"]["type"] == "static"
-    assert len(room_node["children"]) == 6
+    colliders = [c for c in room_node["children"] if "collider" in nodes[c].get("extensions", {}).get("OMI_physics_body", {})]
+    assert len(colliders) == 6
+    # the shell, both lights and the camera ride on the room body (loader-safe names: no dots)
+    assert {nodes[c]["name"] for c in room_node["children"]} - {nodes[c]["name"] for c in colliders} == {
+        "Room_shell", "Light_ceiling_0", "Light_panel_0", "Viewer"}
     assert nodes.index(room_node) in doc["scenes"][0]["nodes"]
     assert by_name["counter"]["extensions"]["OMI_physics_body"]["motion"] == {"type": "static"}
     assert not any(c["target"]["node"] == nodes.index(by_name["counter"]) for c in doc["animations"][0]["channels"])
     # colliders never render: no part has a mesh
-    assert not any("mesh" in n for n in nodes if ".part." in n["name"] or n["name"].startswith("Room.collider."))
+    assert not any("mesh" in n for n in nodes if "_part_" in n["name"] or n["name"].startswith("Room_collider_"))
+    assert not any("." in n["name"] for n in nodes)
     (anim,) = doc["animations"]
     t_in = doc["accessors"][anim["samplers"][0]["input"]]
     assert t_in["min"] == [0] and t_in["max"][0] == pytest.approx(3.0, abs=1e-3)  # 1 s lead-in + 2 s

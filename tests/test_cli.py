@@ -150,6 +150,11 @@ def test_demo(capsys, tmp_path):
     assert s["experience"]["counts"]["objects"] >= 3 and s["experience"]["impacts"] is not None
     assert s["experience"]["rest_max_displacement_mm"] < 1.0
     assert (tmp_path / "demo" / "experience" / "experience.glb").stat().st_size > 10000
+    assert (tmp_path / "demo" / "experience" / "experience_live.glb").is_file()
+    # the web player ran the live experience in Chromium, in step with the sound
+    player = s["player"]
+    assert player["console_errors"] == [] and player["state"]["errors"] == [] and player["state"]["steps"] > 0
+    assert player["state"]["syncMaxS"] < 1 / 60 and "player.png" in html and "quake serve" in html
     # the hazard sheet of the reconstructed room: a 2-worker sweep, its rerun with the advice followed, the PDF
     hz = json.loads((tmp_path / "demo" / "hazard" / "hazard.json").read_text())
     assert hz["runs"] == 7 and hz["sweep"]["engine"] == "local" and len(hz["objects"]) == 3

@@ -165,9 +165,7 @@ def write_experience_gltf(out_dir: Path, doc: dict, binary: bytes, *, camera: st
     cam = node_index(doc, camera)
     if cam is not None:
         doc, binary = add_translation_channel(doc, binary, cam, times, camera_positions)
-    room_nodes = [n.get("name") for n in doc["nodes"]
-                  if n.get("name") in (camera, "Room.shell") or str(n.get("name", "")).startswith("Light.")]
-    room = gather_room(doc, room_nodes)
+    room = gather_room(doc, [camera])   # export_glb_document put the shell and lights there already
     add_audio_emitter(doc, audio_uri, duration_s=audio_duration_s)
     if "viewer" in doc.get("extras", {}):
         doc["extras"]["viewer"] = viewer_extras_gltf(doc["extras"]["viewer"])

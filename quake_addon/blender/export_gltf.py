@@ -43,14 +43,14 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..gltf.animation import add_recorded_animation, needed_keys
-from ..gltf.experience import add_area_light_standins, baked_variant, loader_safe_names
+from ..gltf.experience import add_area_light_standins, baked_variant, gather_room, loader_safe_names
 from ..gltf.validator import validate_glb  # noqa: F401  (re-exported)
 from ..gltf.glb import (GlbBuilder, box_size_gltf, read_glb, to_gltf_quat, to_gltf_vec, to_gltf_vecs, write_glb)
 from ..scene_model.contact import material_friction
 
 OMI_BODY = "OMI_physics_body"
 OMI_SHAPE = "OMI_physics_shape"
-ROOM_BODY_NAME = "Room.colliders"
+ROOM_BODY_NAME = "Room.colliders"   # renamed "Room" once it holds the shell, lights and camera
 
 
 def _shape(b: GlbBuilder, spec: dict) -> int:
@@ -151,6 +151,11 @@ def area_lights(scene) -> list[dict]:
     return out
 
 
+def room_node_names(scene) -> list[str]:
+    """Names of the nodes fixed to the room (shell, lights, cameras): children of the room body in the glTF."""
+    return [ob.name for ob in scene.objects if ob.get("quake_role") in ("room_shell", "light", "camera")]
+
+
 def export_glb_document(*, scene=None, extras: dict | None = None, cameras: bool = True,
                         recorded: dict | None = None) -> tuple[dict, bytes]:
     """The current scene as a glTF document and binary chunk: meshes, motion, lights, OMI physics.
@@ -164,7 +169,9 @@ def export_glb_document(*, scene=None, extras: dict | None = None, cameras: bool
     (``export_animation_mode='SCENE'``, one animation, time 0 at the first
     frame, ``export_optimize_animation_size``).  ``extras``: JSON added to
     the document's ``extras`` (e.g. the shake start).  Area lights get spot
-    stand-ins; names are still Blender's.
+    stand-ins; the room body (``Room``) holds the shell, lights and cameras
+    (:func:`quake_addon.gltf.experience.gather_room`); names are still
+    Blender's.
     """
     import tempfile
 
@@ -183,6 +190,7 @@ def export_glb_document(*, scene=None, extras: dict | None = None, cameras: bool
                                              recorded["positions"], recorded["quaternions"])
     doc, binary = add_physics_extensions(doc, binary, scene=scene, extras=extras)
     add_area_light_standins(doc, area_lights(scene))
+    gather_room(doc, room_node_names(scene))
     return doc, binary
 
 
