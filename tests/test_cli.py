@@ -136,7 +136,7 @@ def test_demo(capsys, tmp_path):
         assert Path(path).exists(), key
     assert s["intensity"]["intensity"] == 5.1
     assert s["motion"]["achieved_class"] == "6-"
-    assert "[12/12]" in err                                # progress went to stderr
+    assert "[13/13]" in err                                # progress went to stderr
     html = (tmp_path / "demo" / "report.html").read_text()
     assert "motion.png" in html and "rumble.wav" in html and "panorama.png" in html and "frame_" in html
     for picture in ("recon_vs_truth.png", "merged_cloud.png", "objects.png", "shell.png"):
