@@ -16,6 +16,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import QuakeError, UsageError
+from .experience.options import DEFAULT_SOUNDS, POSTURES, RENDERS, RULES
 
 EXIT_ERROR = 1
 EXIT_USAGE = 2
@@ -45,6 +46,43 @@ def add_simulation_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--iterations", type=int, default=100, help="solver iterations (default %(default)s)")
     p.add_argument("--settle", type=float, default=2.0, help="settling time before the shake, s")
     p.add_argument("--stability", type=float, default=10.0, help="rest-check time before the shake, s")
+
+
+def add_build_args(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The ``quake build`` / ``scripts/build.py`` options (they map onto ``ExperienceOptions.from_args``)."""
+    p.add_argument("scene", metavar="SCENE", help="scene-model folder (scene.json + meshes)")
+    p.add_argument("--quake", nargs="+", required=True, metavar="RECORD",
+                   help="earthquake record file(s): K-NET/KiK-net files or stem, JMA CSV, PEER AT2, plain CSV")
+    p.add_argument("--intensity", help="target JMA intensity: a number (6.6) or a class (5-, 6-, 6+ ...)")
+    p.add_argument("--duration", type=float, default=120.0, help="seconds of shaking (default %(default)s)")
+    p.add_argument("--window", type=float, default=None,
+                   help="record window to take, s (default: --duration; the strongest window of that length)")
+    p.add_argument("--taper", type=float, default=2.0, help="cosine taper at each end, s (default %(default)s)")
+    p.add_argument("--azimuth", type=float, default=0.0, help="compass bearing of the room's +Y axis, degrees")
+    p.add_argument("--render", choices=list(RENDERS), default="none",
+                   help="none, preview (Workbench 480x540 per eye, 15 fps, + preview.mp4) or final "
+                        "(EEVEE 960x1080 per eye, 75 fps)")
+    p.add_argument("--frames", metavar="A-B", help="render only output frames A..B of the preset (split jobs)")
+    p.add_argument("--layout", choices=["side_by_side", "per_eye"], default="side_by_side",
+                   help="stereo frames: one side-by-side PNG or _L/_R PNGs (default %(default)s)")
+    p.add_argument("--out", required=True, metavar="EXPERIENCE", help="experience folder")
+    p.add_argument("--lead-in", type=float, default=1.0, help="quiet seconds at the experience's start")
+    p.add_argument("--posture", choices=list(POSTURES), default="seated", help="viewer posture (default seated)")
+    p.add_argument("--eye-height", type=float, default=None, help="eye height above the floor, m "
+                                                                  "(default 1.2 seated, 1.6 standing)")
+    p.add_argument("--rule", choices=list(RULES), default="plausible",
+                   help="collision sound rule: plausible or thesis (Algorithm 2)")
+    p.add_argument("--sounds", default=str(DEFAULT_SOUNDS), metavar="DIR", help="collision sound sources")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sound rule's random choices")
+    p.add_argument("--rebuild", action="store_true", help="rebuild even if EXPERIENCE holds this build")
+    p.add_argument("--physics-only", action="store_true",
+                   help="stop after the simulation (outcomes, trajectories, .blend, .glb): no viewer, sound or "
+                        "frames; what sweeps such as `quake hazard` need")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    add_record_format_args(p)
+    add_simulation_args(p)
+    add_building_args(p)
+    return p
 
 
 def _add_record_args(p: argparse.ArgumentParser) -> None:
@@ -408,19 +446,9 @@ def cmd_serve(args) -> int:
 
 def cmd_demo(args) -> int:
     from .demo import run_demo
-    # Blender prints render and exporter messages on file descriptor 1: keep stdout for our result
-    # (at C level, fd 1, and from Python through sys.stdout, e.g. the glTF add-on's log)
-    import contextlib
-    sys.stdout.flush()
-    saved = os.dup(1)
-    os.dup2(2, 1)
-    try:
-        with contextlib.redirect_stdout(sys.stderr):
-            summary = run_demo(Path(args.out), intensity=args.intensity, log=_log)
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
+    from .stdio import stdout_to_stderr
+    with stdout_to_stderr():     # Blender's render and exporter messages: keep stdout for our result
+        summary = run_demo(Path(args.out), intensity=args.intensity, log=_log)
     human = "\n".join([f"demo written to {args.out}:"] + [f"  {k}: {v}" for k, v in summary["files"].items()]
                       + [f"  {summary['headline']}"])
     _emit(args, summary, human)
@@ -517,10 +545,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_reconstruct)
 
-    from .blender.experience import add_build_arguments   # bpy is imported only when `build` runs
     s = sub.add_parser("build", help="scene model + record -> experience: simulation, sound, viewer, "
                                      "stereo frames, glTF (thesis 3.6)")
-    add_build_arguments(s)
+    add_build_args(s)
     s.set_defaults(func=cmd_build)
 
     from .hazard.plan import DEFAULT_INTENSITIES

@@ -176,9 +176,11 @@ def run_demo(out: Path, intensity="6-", log=print) -> dict:
     log("  " + closeness)
     step(10, f"experience: the reconstructed room shaken at intensity {intensity} for 20 s, stereo preview frames")
     from .blender.experience import build_experience
+    from .experience.options import ExperienceOptions
     t = time.perf_counter()
-    exp = build_experience(str(out / "scene"), [str(DEMO_RECORD)], intensity=intensity, duration_s=20.0,
-                           render="preview", frames=(1, 24), out_dir=out / "experience", progress=log)
+    exp = build_experience(str(out / "scene"), [str(DEMO_RECORD)], out / "experience",
+                           ExperienceOptions(intensity=intensity, duration_s=20.0, render="preview", frames=(1, 24)),
+                           progress=log)
     timings["experience_s"] = time.perf_counter() - t
 
     step(11, "player: the experience in the web player (three.js in headless Chromium), live physics")

@@ -17,7 +17,6 @@ object's.  The ground truth is read only here.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import os
@@ -67,29 +66,16 @@ def truth_scene(room_dir: Path) -> Path:
     return out
 
 
-@contextlib.contextmanager
-def stdout_to_stderr():
-    """Blender's own log lines go to file descriptor 1: to stderr while it runs, so that stdout
-    carries only this script's table (or JSON)."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    os.dup2(2, 1)
-    try:
-        yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
 def shake(scene: Path, intensities, duration: float, out: Path, say) -> dict:
     from quake_addon.blender.experience import build_experience
+    from quake_addon.stdio import stdout_to_stderr
+    from quake_addon.experience.options import ExperienceOptions
     res = {}
     for inten in intensities:
         t = time.perf_counter()
         with stdout_to_stderr():
-            s = build_experience(scene, [str(RECORD)], intensity=inten, duration_s=duration, render="none",
-                                 out_dir=out / inten, progress=None)
+            s = build_experience(scene, [str(RECORD)], out / inten,
+                                 ExperienceOptions(intensity=inten, duration_s=duration), progress=None)
         res[inten] = {"rest_mm": s["rest_max_displacement_mm"], "counts": s["counts"],
                       "objects": {o["id"]: outcome(o) for o in s["objects"] if o["dynamic"]}}
         c = s["counts"]

@@ -40,8 +40,9 @@ def main(argv=None) -> int:
     from quake_addon.blender.render import PRESETS, RenderPreset, render_frames
 
     t = time.perf_counter()
-    s = build_experience(world / "scene", [a.record], intensity=a.intensity, duration_s=a.duration, render="none",
-                         out_dir=a.out / "build", progress=None, rebuild=True)
+    from quake_addon.experience.options import ExperienceOptions
+    s = build_experience(world / "scene", [a.record], a.out / "build",
+                         ExperienceOptions(intensity=a.intensity, duration_s=a.duration), progress=None, rebuild=True)
     build_wall = time.perf_counter() - t
     sim = s["simulation"]
     glb = Path(s["files"]["glb"])

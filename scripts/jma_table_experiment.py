@@ -46,14 +46,15 @@ def outcome(o: dict) -> str:
 
 def run(preset: str, records: list[str], duration: float, out: Path, rebuild: bool) -> dict:
     from quake_addon.blender.experience import build_experience
+    from quake_addon.experience.options import ExperienceOptions
     from quake_addon.scanner.scan_jobs import world_scene
     world = world_scene(preset, out / f"world_{preset}").parent
     res = {}
     tag = Path(records[0]).stem
     for inten in INTENSITIES:
         t = time.perf_counter()
-        s = build_experience(world / "scene", records, intensity=inten, duration_s=duration, render="none",
-                             out_dir=out / f"{tag}_{inten}", progress=None, rebuild=rebuild)
+        s = build_experience(world / "scene", records, out / f"{tag}_{inten}",
+                             ExperienceOptions(intensity=inten, duration_s=duration), progress=None, rebuild=rebuild)
         objs = [o for o in s["objects"] if o["dynamic"]]
         res[inten] = {"achieved": s["quake"]["achieved_intensity"], "pga_m_s2": s["quake"]["pga_m_s2"],
                       "counts": s["counts"], "rest_mm": s["rest_max_displacement_mm"],

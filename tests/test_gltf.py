@@ -1,7 +1,6 @@
 """The bpy-free glTF layer: compact animation, area-light stand-ins, names, audio, baked and live variants."""
 from __future__ import annotations
 
-import json
 import math
 import subprocess
 import sys

@@ -40,13 +40,12 @@ are skipped and the frames are rendered from ``experience.blend``: copy a
 built folder to several machines and give each its own ``--frames`` range
 (docs/rendering.md).  ``--rebuild`` forces the full run.
 
-The argument parser (:func:`add_build_arguments`) and :func:`main` import no
+The argument parser (``cli.add_build_args``) and :func:`main` import no
 bpy, so ``quake build --help`` is cheap; bpy is imported when building.
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 import json
 import math
@@ -58,14 +57,12 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import json_safe
-from ..errors import QuakeError, UsageError
+from ..errors import QuakeError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_SOUNDS = REPO_ROOT / "samples" / "sounds"
-RULES = ("plausible", "thesis")
-POSTURES = ("seated", "standing")
-RENDERS = ("none", "preview", "final")
-FILES = {"motion": "motion.npz", "audio": "audio.wav", "audio_mp3": "audio.mp3", "preview": "preview.mp4",
+from ..experience.options import DEFAULT_SOUNDS, POSTURES, RENDERS, RULES, ExperienceOptions  # noqa: E402,F401
+FILES = {"motion": "motion.npz", "audio": "audio.wav", "audio_mp3": "audio.mp3", "impacts": "impacts.json",
+         "preview": "preview.mp4",
          "library": "sound_library", "glb": "experience.glb", "glb_live": "experience_live.glb"}
 EXIT_ERROR, EXIT_USAGE, EXIT_INTERNAL = 1, 2, 70
 
@@ -147,6 +144,30 @@ def load_or_extract_library(sounds_dir, cache_dir, say=lambda m: None):
 # --------------------------------------------------------------------------
 # glTF: the camera's head shake as a translation channel
 # --------------------------------------------------------------------------
+def write_impacts(path: Path, impacts, object_ids: list[str]) -> Path:
+    """``impacts.json``: every detected impact (frame 1.. of the experience, time, object, partner, speeds, energy).
+
+    The add-on lists them and jumps to their frames; a reader needs no Blender.
+    """
+    from ..atomic import write_json_atomic
+    rows = [{"frame": int(i.frame) + 1, "time_s": float(i.time_s), "object": object_ids[i.object_index],
+             "partner": object_ids[i.partner_index] if i.partner_index >= 0 else i.surface,
+             "normal_speed": float(i.normal_speed), "relative_speed": float(i.relative_speed),
+             "energy": float(i.energy_proxy), "position": [float(x) for x in i.position]} for i in impacts]
+    return write_json_atomic(path, {"format": "quake-impacts", "version": 1, "impacts": rows})
+
+
+def add_sound_strip(scene, audio_path) -> None:
+    """The mixed audio as a sequencer strip from frame 1 (the viewport and experience.blend play it in sync)."""
+    import bpy  # noqa: F401
+    se = scene.sequence_editor or scene.sequence_editor_create()
+    for strip in [st for st in se.strips if st.type == "SOUND" and st.name.startswith("Quake mix")]:
+        se.strips.remove(strip)
+    strip = se.strips.new_sound("Quake mix", str(audio_path), 1, scene.frame_start)
+    strip.show_waveform = False
+    scene.sync_mode = "AUDIO_SYNC"
+
+
 def write_experience_gltf(out_dir: Path, doc: dict, binary: bytes, *, camera: str, times, camera_positions,
                           room_displacement, audio_uri: str, audio_duration_s) -> dict[str, Path]:
     """Write ``experience.glb`` (baked) and ``experience_live.glb`` (live) from the exported document.
@@ -192,70 +213,34 @@ def _motion_rate(fps: int) -> float:
     return float(fps) if MIN_RATE_HZ <= fps <= MAX_RATE_HZ else 120.0
 
 
-def build_experience(scene_folder, records, *, intensity=None, duration_s: float = 120.0,
-                     window_s: float | None = None, render: str = "none", frames=None, out_dir,
-                     fps: int = 60, substeps: int = 2, iterations: int = 100, posture: str = "seated",
-                     eye_height: float | None = None, rule: str = "plausible", sounds_dir=DEFAULT_SOUNDS,
-                     seed: int = 0, layout: str = "side_by_side", record_format: str | None = None,
-                     axes: list[str] | None = None, kiknet_sensor: str = "surface", azimuth_deg: float = 0.0,
-                     taper_s: float = 2.0, settle_s: float = 2.0, stability_s: float = 10.0,
-                     lead_in_s: float = 1.0, building=None, storey: int = 1, rebuild: bool = False,
-                     physics_only: bool = False, progress=print) -> dict:
+def build_experience(scene_folder, records, out_dir, options: ExperienceOptions | None = None, *,
+                     rebuild: bool = False, progress=print) -> dict:
     """Scene model + earthquake record -> the experience folder (module docstring); returns the summary.
 
     Args:
         scene_folder: scene-model folder.
         records: the record's file(s) (``load_record``: K-NET/KiK-net files
             or stem, a JMA CSV, PEER AT2 files, a plain CSV).
-        intensity: target JMA intensity (number or class like "6-"); None keeps the record's.
-        duration_s: seconds of shaking (thesis 4.2.1: two-minute sessions).
-        window_s: record window to take (default: ``duration_s``); the
-            strongest window of that length (``MotionParameters.window_s``).
-        render: "none", "preview" or "final" (:data:`render.PRESETS`).
-        frames: (start, end) output frames of the preset, or "A-B"; None: all.
         out_dir: the experience folder.
-        fps, substeps, iterations: simulation (``run_build``).
-        posture / eye_height: the viewer (``viewer.place_viewer``).
-        rule: "plausible" (:class:`PlausiblePlaybackRule`) or "thesis" (Algorithm 2).
-        sounds_dir: collision sound sources (thesis 3.4).
-        seed: seed of the playback rule's random choices.
-        building, storey: the room on ``storey`` of ``building`` (a
-            :class:`~quake_addon.seismic.building.BuildingModel`; None: on the ground).
-        layout: "side_by_side" or "per_eye" stereo frames.
+        options: :class:`~quake_addon.experience.options.ExperienceOptions`
+            (motion, simulation, viewer, sound, frames; the CLI's flags).
         rebuild: rebuild even when the folder already holds this build.
-        physics_only: stop after step 2 (motion and simulation: what moved,
-            slid, toppled or fell, ``trajectories.npz``, ``experience.blend``,
-            ``experience.glb``); no viewer, sound or frames.  For sweeps that
-            only need the outcomes (``quake hazard``).
         progress: one message per step (None: silent).
     """
     say = progress or (lambda msg: None)
     t_start = time.perf_counter()
-    if rule not in RULES:
-        raise UsageError(f"--rule must be one of {', '.join(RULES)}, got {rule!r}")
-    if posture not in POSTURES:
-        raise UsageError(f"--posture must be one of {', '.join(POSTURES)}, got {posture!r}")
-    if render not in RENDERS:
-        raise UsageError(f"--render must be one of {', '.join(RENDERS)}, got {render!r}")
-    if not (duration_s and duration_s > 0):
-        raise UsageError(f"--duration must be positive, got {duration_s!r}")
-    if physics_only and render != "none":
-        raise UsageError(f"--physics-only builds no viewer to render from: use --render none, not {render!r}")
+    opt = (options or ExperienceOptions()).validate()
+    render, layout = opt.render, opt.layout
     from .render import parse_frames
+    frames = opt.frames
     frame_range = parse_frames(frames) if isinstance(frames, str) else (tuple(frames) if frames else None)
     scene_folder, out_dir = Path(scene_folder), Path(out_dir)
     records = [str(r) for r in ([records] if isinstance(records, (str, os.PathLike)) else records)]
     if not (scene_folder / "scene.json").is_file():
         raise QuakeError("not a scene-model folder (no scene.json)", scene_folder)
-    options = {"intensity": intensity, "duration_s": duration_s, "window_s": window_s, "fps": fps,
-               "substeps": substeps, "iterations": iterations, "posture": posture, "eye_height": eye_height,
-               "rule": rule, "sounds_dir": str(Path(sounds_dir).resolve()), "seed": seed,
-               "record_format": record_format, "axes": axes, "kiknet_sensor": kiknet_sensor,
-               "azimuth_deg": azimuth_deg, "taper_s": taper_s, "settle_s": settle_s, "stability_s": stability_s,
-               "lead_in_s": lead_in_s, "version": 1, "physics_only": bool(physics_only),
-               "building": dataclasses.asdict(building) if building is not None else None, "storey": storey}
+    options = opt.fingerprint_dict()
     from .. import __version__
-    sounds = Path(sounds_dir)
+    sounds = Path(opt.sounds_dir)
     fp_options = dict(options, code_version=__version__,
                       sounds_sha256=_sources_fingerprint(sounds)["sha256"] if sounds.is_dir() else None)
     fingerprint = inputs_fingerprint(scene_folder, records, fp_options)
@@ -279,13 +264,7 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
         bpy.ops.wm.open_mainfile(filepath=str(out_dir / "experience.blend"))
         scene = bpy.context.scene
     else:
-        summary, scene = _build(scene_folder, records, out_dir, say=say, intensity=intensity,
-                                duration_s=duration_s, window_s=window_s, fps=fps, substeps=substeps,
-                                iterations=iterations, posture=posture, eye_height=eye_height, rule=rule,
-                                sounds_dir=Path(sounds_dir), seed=seed, record_format=record_format, axes=axes,
-                                kiknet_sensor=kiknet_sensor, azimuth_deg=azimuth_deg, taper_s=taper_s,
-                                settle_s=settle_s, stability_s=stability_s, lead_in_s=lead_in_s,
-                                building=building, storey=storey, physics_only=physics_only)
+        summary, scene = _build(scene_folder, records, out_dir, opt, say=say)
         summary["inputs_sha256"] = fingerprint
         summary["options"] = options
 
@@ -316,11 +295,15 @@ def build_experience(scene_folder, records, *, intensity=None, duration_s: float
     return summary
 
 
-def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intensity, duration_s, window_s, fps,
-           substeps, iterations, posture, eye_height, rule, sounds_dir: Path, seed, record_format, axes,
-           kiknet_sensor, azimuth_deg, taper_s, settle_s, stability_s, lead_in_s, building=None, storey=1,
-           physics_only=False):
+def _build(scene_folder: Path, records: list[str], out_dir: Path, opt: ExperienceOptions, *, say):
     """Steps 1-4 of the module docstring (1-2 with ``physics_only``); returns (summary dict, bpy scene)."""
+    intensity, duration_s, window_s, fps = opt.intensity, opt.duration_s, opt.window_s, opt.fps
+    substeps, iterations, posture, eye_height, rule = opt.substeps, opt.iterations, opt.posture, opt.eye_height, opt.rule
+    sounds_dir, seed, record_format, axes, kiknet_sensor = Path(opt.sounds_dir), opt.seed, opt.record_format, \
+        opt.axes, opt.kiknet_sensor
+    azimuth_deg, taper_s, settle_s, stability_s, lead_in_s = opt.azimuth_deg, opt.taper_s, opt.settle_s, \
+        opt.stability_s, opt.lead_in_s
+    building, storey, physics_only = opt.building, opt.storey, opt.physics_only
     import bpy
     from ..audio.ground_rumble import rumble_from_record
     from ..audio.impacts import RoomGeometry, detect_impacts
@@ -409,6 +392,7 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intens
                         plan_report=plan.report)
     mix, mix_rate = read_audio(audio_path)
     write_mp3(out_dir / FILES["audio_mp3"], mix, mix_rate)
+    write_impacts(out_dir / FILES["impacts"], impacts, [str(x) for x in traj["object_ids"]])
     wall["audio"] = time.perf_counter() - t
     say(f"audio: {len(impacts)} impacts, {len(plan)} sounds played ({rule} rule), peak "
         f"{mix_fig.get('peak_dbfs') or -math.inf:.1f} dBFS, {mix_fig['duration_s']:.2f} s")
@@ -418,6 +402,7 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intens
     frames = np.arange(1, n_frames + 1)
     cam = apply_viewer(scene, pose, offsets, frames)
     rnd.configure_scene(scene, rnd.PRESETS["final"], stereo=True, layout="side_by_side")
+    add_sound_strip(scene, audio_path)
     scene.frame_set(1)
     save_blend(out_dir / "experience.blend")
     ids = [str(x) for x in traj["object_ids"]]
@@ -464,6 +449,7 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intens
                         "library": lib_info, "collisions": mix_fig.get("collisions")}
     summary.setdefault("files", {}).update({"motion": str(motion_path), "audio": str(audio_path),
                                             "audio_mp3": str(out_dir / FILES["audio_mp3"]),
+                                            "impacts": str(out_dir / FILES["impacts"]),
                                             **{k: str(v) for k, v in files.items()},
                                             "sound_library": str(out_dir / FILES["library"])})
     summary["wall_s"] = wall
@@ -473,65 +459,21 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, *, say, intens
 # --------------------------------------------------------------------------
 # command line (no bpy at import)
 # --------------------------------------------------------------------------
-def add_build_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The ``quake build`` / ``scripts/build.py`` options on parser ``p``."""
-    p.add_argument("scene", metavar="SCENE", help="scene-model folder (scene.json + meshes)")
-    p.add_argument("--quake", nargs="+", required=True, metavar="RECORD",
-                   help="earthquake record file(s): K-NET/KiK-net files or stem, JMA CSV, PEER AT2, plain CSV")
-    p.add_argument("--intensity", help="target JMA intensity: a number (6.6) or a class (5-, 6-, 6+ ...)")
-    p.add_argument("--duration", type=float, default=120.0, help="seconds of shaking (default %(default)s)")
-    p.add_argument("--window", type=float, default=None,
-                   help="record window to take, s (default: --duration; the strongest window of that length)")
-    p.add_argument("--taper", type=float, default=2.0, help="cosine taper at each end, s (default %(default)s)")
-    p.add_argument("--azimuth", type=float, default=0.0, help="compass bearing of the room's +Y axis, degrees")
-    p.add_argument("--render", choices=list(RENDERS), default="none",
-                   help="none, preview (Workbench 480x540 per eye, 15 fps, + preview.mp4) or final "
-                        "(EEVEE 960x1080 per eye, 75 fps)")
-    p.add_argument("--frames", metavar="A-B", help="render only output frames A..B of the preset (split jobs)")
-    p.add_argument("--layout", choices=["side_by_side", "per_eye"], default="side_by_side",
-                   help="stereo frames: one side-by-side PNG or _L/_R PNGs (default %(default)s)")
-    p.add_argument("--out", required=True, metavar="EXPERIENCE", help="experience folder")
-    p.add_argument("--lead-in", type=float, default=1.0, help="quiet seconds at the experience's start")
-    p.add_argument("--posture", choices=list(POSTURES), default="seated", help="viewer posture (default seated)")
-    p.add_argument("--eye-height", type=float, default=None, help="eye height above the floor, m "
-                                                                  "(default 1.2 seated, 1.6 standing)")
-    p.add_argument("--rule", choices=list(RULES), default="plausible",
-                   help="collision sound rule: plausible or thesis (Algorithm 2)")
-    p.add_argument("--sounds", default=str(DEFAULT_SOUNDS), metavar="DIR", help="collision sound sources")
-    p.add_argument("--seed", type=int, default=0, help="seed of the sound rule's random choices")
-    p.add_argument("--rebuild", action="store_true", help="rebuild even if EXPERIENCE holds this build")
-    p.add_argument("--physics-only", action="store_true",
-                   help="stop after the simulation (outcomes, trajectories, .blend, .glb): no viewer, sound or "
-                        "frames; what sweeps such as `quake hazard` need")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    from ..cli import add_building_args, add_record_format_args, add_simulation_args
-    add_record_format_args(p)
-    add_simulation_args(p)
-    add_building_args(p)
-    return p
-
-
 def build_parser(prog: str = "quake build") -> argparse.ArgumentParser:
     class _Parser(argparse.ArgumentParser):
         def error(self, message):
             self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
-    return add_build_arguments(_Parser(prog=prog, description="scene model + earthquake record -> experience "
-                                                              "(simulation, sound, viewer, frames)"))
+    from ..cli import add_build_args
+    p = _Parser(prog=prog, description="scene model + earthquake record -> experience (simulation, sound, viewer, "
+                                       "frames)")
+    add_build_args(p)
+    return p
 
 
 def run_args(args, progress=None) -> dict:
-    """Run :func:`build_experience` from parsed arguments; returns the summary."""
-    from ..cli import building_from_args
-    axes = [a.strip().upper() for a in args.axes.split(",")] if args.axes else None
-    building, storey = building_from_args(args)
-    return build_experience(
-        args.scene, args.quake, intensity=args.intensity, duration_s=args.duration,
-        window_s=(args.window or None), render=args.render, frames=args.frames, out_dir=args.out, fps=args.fps,
-        substeps=args.substeps, iterations=args.iterations, posture=args.posture, eye_height=args.eye_height,
-        rule=args.rule, sounds_dir=args.sounds, seed=args.seed, layout=args.layout, record_format=args.fmt,
-        axes=axes, kiknet_sensor=args.kiknet_sensor, azimuth_deg=args.azimuth, taper_s=args.taper,
-        settle_s=args.settle, stability_s=args.stability, lead_in_s=args.lead_in, building=building,
-        storey=storey, rebuild=args.rebuild, physics_only=args.physics_only, progress=progress)
+    """Run :func:`build_experience` from parsed ``cli.add_build_args`` arguments; returns the summary."""
+    return build_experience(args.scene, args.quake, args.out, ExperienceOptions.from_args(args),
+                            rebuild=args.rebuild, progress=progress)
 
 
 def json_payload(summary: dict) -> dict:
@@ -548,7 +490,7 @@ def json_payload(summary: dict) -> dict:
 
 
 def run_cli(args, prog: str = "quake build") -> int:
-    """Run parsed ``add_build_arguments`` options: build, print the result, return the exit status.
+    """Run parsed ``cli.add_build_args`` options: build, print the result, return the exit status.
 
     Errors print one line on stderr (exit 1; 130 interrupted; 70 internal).
     With ``--json`` exactly one JSON object (:func:`json_payload`) goes to
@@ -556,35 +498,27 @@ def run_cli(args, prog: str = "quake build") -> int:
     C level) is sent to stderr for the duration by pointing file descriptor
     1 at 2.  Progress goes to stderr.
     """
+    from ..stdio import stdout_to_stderr
     log = lambda msg: (sys.stderr.write(msg + "\n"), sys.stderr.flush())   # noqa: E731
-    saved_fd = None
-    if args.json:
-        sys.stdout.flush()
-        saved_fd = os.dup(1)
-        os.dup2(2, 1)
     summary = None
-    try:
-        summary = run_args(args, progress=log)
-        code = 0
-    except QuakeError as exc:
-        log(f"{prog}: error: {exc}")
-        code = EXIT_ERROR
-    except KeyboardInterrupt:
-        log(f"{prog}: interrupted")
-        code = 130
-    except OSError as exc:
-        log(f"{prog}: error: {exc.filename or 'output'}: {exc.strerror or exc}")
-        code = EXIT_ERROR
-    except Exception as exc:   # a bug of ours: one line unless QUAKE_DEBUG
-        if os.environ.get("QUAKE_DEBUG"):
-            raise
-        log(f"{prog}: internal error: {exc.__class__.__name__}: {exc} (set QUAKE_DEBUG=1 for a traceback)")
-        code = EXIT_INTERNAL
-    finally:
-        if saved_fd is not None:
-            sys.stdout.flush()
-            os.dup2(saved_fd, 1)
-            os.close(saved_fd)
+    with stdout_to_stderr(args.json):
+        try:
+            summary = run_args(args, progress=log)
+            code = 0
+        except QuakeError as exc:
+            log(f"{prog}: error: {exc}")
+            code = EXIT_ERROR
+        except KeyboardInterrupt:
+            log(f"{prog}: interrupted")
+            code = 130
+        except OSError as exc:
+            log(f"{prog}: error: {exc.filename or 'output'}: {exc.strerror or exc}")
+            code = EXIT_ERROR
+        except Exception as exc:   # a bug of ours: one line unless QUAKE_DEBUG
+            if os.environ.get("QUAKE_DEBUG"):
+                raise
+            log(f"{prog}: internal error: {exc.__class__.__name__}: {exc} (set QUAKE_DEBUG=1 for a traceback)")
+            code = EXIT_INTERNAL
     if summary is not None:
         if args.json:
             sys.stdout.write(json.dumps(json_safe(json_payload(summary)), ensure_ascii=False, allow_nan=False) + "\n")
@@ -610,5 +544,5 @@ def main(argv: list[str] | None = None, prog: str = "quake build") -> int:
     return run_cli(args, prog)
 
 
-__all__ = ["build_experience", "main", "run_cli", "run_args", "add_build_arguments", "build_parser", "json_payload",
+__all__ = ["build_experience", "main", "run_cli", "run_args", "build_parser", "json_payload", "ExperienceOptions",
            "inputs_fingerprint", "load_or_extract_library", "write_experience_gltf", "DEFAULT_SOUNDS"]

@@ -45,7 +45,7 @@ import re
 import numpy as np
 
 from .animation import add_translation_channel
-from .glb import (GlbBuilder, matrix_to_quat_xyzw, node_index, node_world_matrix, parents, to_gltf_vec)
+from .glb import matrix_to_quat_xyzw, node_index, node_world_matrix, parents, to_gltf_vec
 
 LIGHTS = "KHR_lights_punctual"
 AUDIO = "KHR_audio_emitter"

@@ -1,0 +1,537 @@
+"""The add-on's operators: thin calls into the core; long stages run as background jobs (quake_addon.jobs).
+
+Every error, a missing dependency included, becomes one line in Blender's UI
+(``self.report``), never a console traceback (:class:`QuakeOperator`).
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper, ImportHelper
+
+from ..errors import QuakeError
+from .props import ROOT_PACKAGE, experience_options
+
+
+# --------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------
+def one_line_error(exc: BaseException) -> str:
+    """What the user reads for an exception: the project's message, the missing module, or the exception."""
+    if isinstance(exc, QuakeError):
+        return str(exc)
+    if isinstance(exc, ImportError):
+        name = getattr(exc, "name", None) or str(exc)
+        return (f"this needs the Python package {name!r}, which this Blender does not have: install the "
+                "extension built for your platform (it bundles it), or set the pipeline command in the "
+                "add-on's preferences for the long stages")
+    if isinstance(exc, OSError):
+        return f"{exc.filename or 'file'}: {exc.strerror or exc}"
+    return f"internal error: {exc.__class__.__name__}: {exc}"
+
+
+class QuakeOperator:
+    """Mixin: ``run(context)`` does the work and returns the info line; any exception is one ERROR line."""
+
+    bl_options = {"REGISTER"}
+
+    def execute(self, context):
+        try:
+            message = self.run(context)
+        except Exception as exc:       # noqa: BLE001 - the UI shows one line, whatever went wrong
+            self.report({"ERROR"}, one_line_error(exc))
+            return {"CANCELLED"}
+        if message:
+            self.report({"INFO"}, message)
+        return {"FINISHED"}
+
+
+def _abspath(path: str) -> str:
+    return bpy.path.abspath(path).strip() if path else ""
+
+
+def _need(path: str, what: str) -> str:
+    p = _abspath(path)
+    if not p:
+        raise QuakeError(f"choose the {what} first")
+    return p
+
+
+def _record_paths(settings) -> list[str]:
+    return [_need(settings.record_path, "earthquake record")]
+
+
+def _scene_folder(context) -> str:
+    return _need(context.scene.quake.scene_path, "scene-model folder")
+
+
+def _quake_objects(context, selected_only=True) -> list:
+    obs = context.selected_objects if selected_only else context.scene.objects
+    out = []
+    for ob in obs:
+        while ob is not None and ob.get("quake_role") == "part":    # a collider part: its object
+            ob = ob.parent
+        if ob is not None and ob.get("quake_role") == "object" and ob not in out:
+            out.append(ob)
+    return out
+
+
+def _clear_quake_objects() -> None:
+    """Remove what build_scene made (objects, parts, room, lights, their collections)."""
+    for ob in [o for o in bpy.data.objects if o.get("quake_role")]:
+        bpy.data.objects.remove(ob, do_unlink=True)
+    for col in [c for c in bpy.data.collections if c.get("quake_collection") or c.name.startswith("Quake")]:
+        bpy.data.collections.remove(col)
+
+
+def _rebuild(context, model, folder) -> dict:
+    from ..blender.scene_build import build_scene
+    _clear_quake_objects()
+    built = build_scene(model, folder, reset=False)
+    for ob in context.scene.objects:
+        if ob.get("quake_role") == "object" and "quake_friction" in ob:
+            ob.quake.friction = float(ob["quake_friction"])
+    return built
+
+
+# --------------------------------------------------------------------------
+# earthquake
+# --------------------------------------------------------------------------
+class QUAKE_OT_record_intensity(QuakeOperator, bpy.types.Operator):
+    """Compute the JMA instrumental seismic intensity of the chosen record and show its plot"""
+
+    bl_idname = "quake.record_intensity"
+    bl_label = "Compute Intensity"
+
+    def run(self, context):
+        from ..seismic.jma_intensity import compute_intensity
+        from ..seismic.readers import load_record
+
+        settings = context.scene.quake
+        rec = load_record(_record_paths(settings))
+        res = compute_intensity(rec)
+        settings.last_intensity = res.intensity
+        settings.last_class = res.jma_class
+        try:      # the plot needs matplotlib, which a stock Blender lacks: the numbers stand without it
+            from ..seismic.jma_intensity import plot_intensity
+            png = Path(bpy.app.tempdir or "/tmp") / "quake_intensity.png"
+            plot_intensity(rec, res, png)
+            img = bpy.data.images.get("Quake intensity")
+            if img is None:
+                img = bpy.data.images.load(str(png))
+                img.name = "Quake intensity"
+            else:
+                img.filepath = str(png)
+                img.reload()
+            settings.plot_image = img.name
+        except ImportError:
+            settings.plot_image = ""
+        return f"JMA intensity {res.intensity:.1f} (class {res.jma_class}), a = {res.a_gal:.2f} gal"
+
+
+class QUAKE_OT_make_motion(QuakeOperator, bpy.types.Operator):
+    """Scale the record to the target intensity and write the simulation motion file"""
+
+    bl_idname = "quake.make_motion"
+    bl_label = "Make Motion"
+
+    def run(self, context):
+        from ..seismic.motion import MotionParameters, make_motion, save_motion
+        from ..seismic.readers import load_record
+
+        settings = context.scene.quake
+        rec = load_record(_record_paths(settings))
+        window = {"window_s": settings.window_s} if settings.window_s else {}    # 0: MotionParameters' default
+        params = MotionParameters(intensity=settings.target_class, rate_hz=settings.rate_hz,
+                                  azimuth_deg=settings.azimuth_deg, **window)
+        motion = make_motion(rec, params)
+        out = _abspath(settings.motion_path)
+        save_motion(motion, out)
+        settings.last_intensity = motion.info["achieved_intensity"]
+        settings.last_class = motion.info["achieved_class"]
+        settings.last_scale_factor = motion.info["scale_factor"]
+        return f"wrote {out}: x{motion.info['scale_factor']:.3g} -> intensity {motion.info['achieved_intensity']:.1f}"
+
+
+# --------------------------------------------------------------------------
+# scene model
+# --------------------------------------------------------------------------
+class QUAKE_OT_load_scene_model(QuakeOperator, bpy.types.Operator):
+    """Build the rigid-body scene of a scene-model folder in the current scene (replacing a loaded one)"""
+
+    bl_idname = "quake.load_scene_model"
+    bl_label = "Load Scene Model"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def run(self, context):
+        from ..scene_model import load_scene_model
+        folder = _scene_folder(context)
+        built = _rebuild(context, load_scene_model(folder), folder)
+        return f"built {len(built['objects'])} objects and {len(built['lights'])} lights from {folder}"
+
+
+class QUAKE_OT_import_scene_model(ImportHelper, QuakeOperator, bpy.types.Operator):
+    """Import a Quake Room scene model (its scene.json)"""
+
+    bl_idname = "quake.import_scene_model"
+    bl_label = "Quake Room Scene Model (scene.json)"
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="scene.json", options={"HIDDEN"})
+
+    def run(self, context):
+        context.scene.quake.scene_path = str(Path(self.filepath).parent)
+        return QUAKE_OT_load_scene_model.run(self, context)
+
+
+class QUAKE_OT_write_back_scene_model(QuakeOperator, bpy.types.Operator):
+    """Write the edits made in Blender (poses, masses, friction, fixed, deleted objects, lights) to the scene model"""
+
+    bl_idname = "quake.write_back_scene_model"
+    bl_label = "Write Back to Scene Model"
+
+    @classmethod
+    def poll(cls, context):
+        return any(o.get("quake_role") == "object" for o in context.scene.objects)
+
+    def run(self, context):
+        from ..blender.scene_build import write_back
+        from ..scene_model import load_scene_model
+        folder = _scene_folder(context)
+        model = write_back(load_scene_model(folder), folder, save=True)
+        return f"wrote {folder}: {len(model.objects)} objects, {len(model.lights)} lights"
+
+
+class _TouchUp(QuakeOperator):
+    """Write the Blender edits back, apply one scene-model edit, save, rebuild the scene."""
+
+    bl_options = {"REGISTER", "UNDO"}
+    min_objects = 1
+
+    @classmethod
+    def poll(cls, context):
+        return len(_quake_objects(context)) >= cls.min_objects
+
+    def edit(self, model, folder, ids):
+        raise NotImplementedError
+
+    def run(self, context):
+        from ..blender.scene_build import write_back
+        from ..scene_model import load_scene_model, save_scene_model
+        folder = _scene_folder(context)
+        obs = _quake_objects(context)
+        active = context.active_object
+        while active is not None and active.get("quake_role") == "part":
+            active = active.parent
+        if active in obs:                         # the active object first: it is the one kept
+            obs.remove(active)
+            obs.insert(0, active)
+        ids = [ob["quake_id"] for ob in obs]
+        if len(ids) < self.min_objects:
+            raise QuakeError(f"select {self.min_objects} or more scene-model objects")
+        model = write_back(load_scene_model(folder), folder, save=False)
+        new, message = self.edit(model, folder, ids)
+        save_scene_model(new, folder)
+        _rebuild(context, new, folder)
+        return message
+
+
+class QUAKE_OT_merge_objects(_TouchUp, bpy.types.Operator):
+    """Merge the selected objects into the active one (one piece of furniture found as several)"""
+
+    bl_idname = "quake.merge_objects"
+    bl_label = "Merge Objects"
+    min_objects = 2
+
+    def edit(self, model, folder, ids):
+        from ..scene_model.edits import merge_objects
+        return merge_objects(model, folder, ids), f"merged {', '.join(ids[1:])} into {ids[0]}"
+
+
+class QUAKE_OT_split_object(_TouchUp, bpy.types.Operator):
+    """Split the active object into its mesh's connected pieces (several pieces of furniture found as one)"""
+
+    bl_idname = "quake.split_object"
+    bl_label = "Split Object"
+
+    def edit(self, model, folder, ids):
+        from ..scene_model.edits import split_object
+        new = split_object(model, folder, ids[0])
+        pieces = [o.id for o in new.objects if o.extras.get("split_from") == ids[0]]
+        return new, f"split {ids[0]} into {', '.join(pieces)}"
+
+
+class QUAKE_OT_mark_fixed(_TouchUp, bpy.types.Operator):
+    """Mark the selected objects fixed (bolted down) or part of the room, or free them again"""
+
+    bl_idname = "quake.mark_fixed"
+    bl_label = "Mark Fixed"
+    mode: EnumProperty(name="As", items=[("FIXED", "Fixed", "bolted down: does not move"),
+                                        ("ROOM", "Part of the Room", "built in: fixed and marked as the room's"),
+                                        ("FREE", "Free", "a loose object again")], default="FIXED")
+
+    def edit(self, model, folder, ids):
+        from ..scene_model.edits import set_fixed
+        new = set_fixed(model, ids, fixed=self.mode != "FREE", room_part=self.mode == "ROOM")
+        return new, f"{', '.join(ids)}: {self.mode.lower()}"
+
+
+class QUAKE_OT_delete_ghost(_TouchUp, bpy.types.Operator):
+    """Delete the selected objects from the scene model (ghosts of people or doors that moved during the scan)"""
+
+    bl_idname = "quake.delete_ghost"
+    bl_label = "Delete Ghost"
+
+    def edit(self, model, folder, ids):
+        from ..scene_model.edits import delete_objects
+        return delete_objects(model, ids), f"deleted {', '.join(ids)} (their mesh files are kept)"
+
+
+# --------------------------------------------------------------------------
+# background stages
+# --------------------------------------------------------------------------
+def stage_job_argv(context, stage: str) -> list[str]:
+    """The pipeline arguments of ``stage`` from the scene settings."""
+    from ..jobs import stage_argv
+    s = context.scene.quake
+    if stage == "preprocess":
+        return stage_argv("preprocess", inputs=[_need(s.session_path, "scan session")],
+                          out=_need(s.clouds_path, "clouds folder"))
+    if stage == "reconstruct":
+        extra = ["--until", s.recon_until] + (["--force"] if s.recon_force else [])
+        return stage_argv("reconstruct", inputs=[_need(s.clouds_path, "clouds folder")],
+                          out=_need(s.scene_path, "scene-model folder"), extra=extra)
+    render = s.render if stage == "render" else "none"
+    options = experience_options(s, render=render)
+    return stage_argv(stage, inputs=[_need(s.scene_path, "scene-model folder"), *_record_paths(s)],
+                      out=_need(s.experience_path, "experience folder"), extra=options.to_argv())
+
+
+def _pipeline_prefix(context) -> list[str]:
+    from ..jobs import pipeline_command
+    prefs = context.preferences.addons.get(ROOT_PACKAGE)
+    configured = prefs.preferences.pipeline if prefs is not None else ""
+    return pipeline_command(configured)
+
+
+class QUAKE_OT_run_stage(bpy.types.Operator):
+    """Run a pipeline stage in the background (progress in the status bar, Esc or Cancel stops it)"""
+
+    bl_idname = "quake.run_stage"
+    bl_label = "Run Stage"
+    stage: EnumProperty(name="Stage", items=[("preprocess", "Preprocess", "panoramas, filtered ranges, clouds"),
+                                            ("reconstruct", "Reconstruct", "scene model from the clouds"),
+                                            ("build", "Build Experience", "simulation, sound, viewer, glTF"),
+                                            ("render", "Render", "stereo frames of the built experience")])
+    load_result: BoolProperty(name="Load result", default=True,
+                              description="Load the scene model / experience when the stage is done")
+
+    _job = None
+    _timer = None
+
+    @classmethod
+    def poll(cls, context):
+        return not context.scene.quake.job_running
+
+    def _start(self, context):
+        from ..jobs import Job
+        argv = _pipeline_prefix(context) + stage_job_argv(context, self.stage)
+        s = context.scene.quake
+        s.job_stage, s.job_status, s.job_progress, s.job_running, s.job_cancel = self.stage, "starting", 0.0, True, False
+        return Job(argv, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+    def _finish(self, context, job) -> set:
+        s = context.scene.quake
+        s.job_running = False
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+        if job.cancelled:
+            s.job_status = "cancelled"
+            self.report({"WARNING"}, f"{self.stage}: cancelled after {job.elapsed_s:.0f} s")
+            return {"CANCELLED"}
+        if job.returncode != 0:
+            s.job_status = job.error_line()
+            self.report({"ERROR"}, f"{self.stage}: {job.error_line()}")
+            return {"CANCELLED"}
+        s.job_progress, s.job_status = 1.0, f"done in {job.elapsed_s:.0f} s"
+        message = f"{self.stage}: done in {job.elapsed_s:.0f} s"
+        if self.load_result:
+            try:
+                if self.stage == "reconstruct":
+                    message += "; " + QUAKE_OT_load_scene_model.run(self, context)
+                elif self.stage in ("build", "render"):
+                    message += "; " + load_experience(context, _abspath(s.experience_path))
+            except Exception as exc:     # noqa: BLE001
+                self.report({"ERROR"}, one_line_error(exc))
+                return {"CANCELLED"}
+        self.report({"INFO"}, message)
+        return {"FINISHED"}
+
+    def execute(self, context):
+        """Blocking (scripts, tests, background Blender): start, wait, finish."""
+        try:
+            job = self._start(context)
+        except Exception as exc:     # noqa: BLE001
+            context.scene.quake.job_running = False
+            self.report({"ERROR"}, one_line_error(exc))
+            return {"CANCELLED"}
+        job.wait()
+        return self._finish(context, job)
+
+    def invoke(self, context, event):
+        try:
+            self._job = self._start(context)
+        except Exception as exc:     # noqa: BLE001
+            context.scene.quake.job_running = False
+            self.report({"ERROR"}, one_line_error(exc))
+            return {"CANCELLED"}
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.25, window=context.window)
+        wm.progress_begin(0, 1000)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        s = context.scene.quake
+        if event.type == "ESC" or s.job_cancel:
+            self._job.cancel()
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        running = self._job.poll()
+        s.job_progress, s.job_status = self._job.fraction, self._job.status
+        context.window_manager.progress_update(int(1000 * self._job.fraction))
+        if context.workspace is not None:
+            context.workspace.status_text_set(f"Quake {self.stage}: {self._job.status}  (Esc cancels)")
+        for area in context.screen.areas if context.screen else []:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+        if running:
+            return {"RUNNING_MODAL"}
+        context.window_manager.event_timer_remove(self._timer)
+        context.window_manager.progress_end()
+        return self._finish(context, self._job)
+
+
+class QUAKE_OT_cancel_stage(bpy.types.Operator):
+    """Stop the running background stage"""
+
+    bl_idname = "quake.cancel_stage"
+    bl_label = "Cancel"
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene.quake.job_running
+
+    def execute(self, context):
+        context.scene.quake.job_cancel = True
+        return {"FINISHED"}
+
+
+# --------------------------------------------------------------------------
+# experience
+# --------------------------------------------------------------------------
+def load_experience(context, folder: str) -> str:
+    """Append the experience's scene from experience.blend, make it current, list its impacts."""
+    folder = Path(folder)
+    blend = folder / "experience.blend"
+    if not blend.is_file():
+        raise QuakeError("no experience.blend: build the experience first", folder)
+    settings_before = {k: getattr(context.scene.quake, k) for k in ("record_path", "scene_path", "experience_path",
+                                                                   "target_class", "duration_s")}
+    with bpy.data.libraries.load(str(blend), link=False) as (src, dst):
+        dst.scenes = list(src.scenes[:1])
+    scene = dst.scenes[0]
+    scene.name = f"Experience {folder.name}"
+    if context.window is not None:
+        context.window.scene = scene
+    for k, v in settings_before.items():
+        setattr(scene.quake, k, v)
+    n = fill_impacts(scene, folder)
+    audio = folder / "audio.wav"
+    has_strip = scene.sequence_editor is not None and any(
+        st.type == "SOUND" for st in scene.sequence_editor.strips_all)
+    if audio.is_file() and not has_strip:
+        from ..blender.experience import add_sound_strip
+        add_sound_strip(scene, audio)
+    return f"loaded {scene.name}: {scene.frame_end - scene.frame_start + 1} frames, {n} impacts"
+
+
+def fill_impacts(scene, folder) -> int:
+    path = Path(folder) / "impacts.json"
+    scene.quake.impacts.clear()
+    if not path.is_file():
+        return 0
+    data = json.loads(path.read_text())
+    for row in data.get("impacts", []):
+        item = scene.quake.impacts.add()
+        item.frame, item.time_s = int(row["frame"]), float(row["time_s"])
+        item.objects = f"{row['object']} / {row['partner']}"
+        item.speed, item.energy = float(row.get("normal_speed", 0.0)), float(row.get("energy", 0.0))
+    return len(scene.quake.impacts)
+
+
+class QUAKE_OT_load_experience(QuakeOperator, bpy.types.Operator):
+    """Load the built experience (its scene, the mixed sound as a strip, the impacts)"""
+
+    bl_idname = "quake.load_experience"
+    bl_label = "Load Experience"
+
+    def run(self, context):
+        return load_experience(context, _need(context.scene.quake.experience_path, "experience folder"))
+
+
+class QUAKE_OT_jump_to_impact(bpy.types.Operator):
+    """Go to the frame of an impact"""
+
+    bl_idname = "quake.jump_to_impact"
+    bl_label = "Go to Impact"
+    index: IntProperty(default=-1)
+
+    @classmethod
+    def poll(cls, context):
+        return len(context.scene.quake.impacts) > 0
+
+    def execute(self, context):
+        s = context.scene.quake
+        i = self.index if self.index >= 0 else s.impact_index
+        if not 0 <= i < len(s.impacts):
+            self.report({"ERROR"}, f"no impact {i}")
+            return {"CANCELLED"}
+        context.scene.frame_set(s.impacts[i].frame)
+        s.impact_index = i
+        return {"FINISHED"}
+
+
+class QUAKE_OT_mixdown(ExportHelper, QuakeOperator, bpy.types.Operator):
+    """Write the scene's sound (the experience's mix strip) to a WAV file"""
+
+    bl_idname = "quake.mixdown"
+    bl_label = "Audio Mixdown"
+    filename_ext = ".wav"
+
+    def run(self, context):
+        bpy.ops.sound.mixdown(filepath=self.filepath, container="WAV", codec="PCM", format="S16")
+        return f"wrote {self.filepath}"
+
+
+class QUAKE_OT_export_gltf(ExportHelper, QuakeOperator, bpy.types.Operator):
+    """Export the scene as glTF with the OMI physics extensions (the baked variant: bodies follow the animation)"""
+
+    bl_idname = "quake.export_gltf"
+    bl_label = "Quake Room glTF (.glb, OMI physics)"
+    filename_ext = ".glb"
+    filter_glob: StringProperty(default="*.glb", options={"HIDDEN"})
+
+    def run(self, context):
+        from ..blender.export_gltf import export_glb
+        path = export_glb(self.filepath, scene=context.scene)
+        return f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)"
+
+
+CLASSES = (QUAKE_OT_record_intensity, QUAKE_OT_make_motion, QUAKE_OT_load_scene_model, QUAKE_OT_import_scene_model,
+           QUAKE_OT_write_back_scene_model, QUAKE_OT_merge_objects, QUAKE_OT_split_object, QUAKE_OT_mark_fixed,
+           QUAKE_OT_delete_ghost, QUAKE_OT_run_stage, QUAKE_OT_cancel_stage, QUAKE_OT_load_experience,
+           QUAKE_OT_jump_to_impact, QUAKE_OT_mixdown, QUAKE_OT_export_gltf)
