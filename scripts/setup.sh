@@ -52,10 +52,18 @@ install_player() {
   fi
 }
 
+install_addon_wheels() {
+  # the wheels the Blender extension bundles for this platform (scipy, trimesh, Pillow, matplotlib ...), pinned by
+  # the lock file, cached in .venv/addon_wheels so that building the extension (and its tests) needs no network
+  .venv/bin/python scripts/build_extension.py --fetch-only --platforms linux-x64 \
+    || { echo "setup: could not fetch the extension's wheels" >&2; exit 1; }
+}
+
 stamp_now="$(cat requirements/lock.txt pyproject.toml | sha256sum | cut -d' ' -f1) $("$PY" -c 'import sys;print(sys.version.split()[0])')"
 if [ -x .venv/bin/python ] && [ -f .venv/.setup-stamp ] && [ "$(cat .venv/.setup-stamp)" = "$stamp_now" ]; then
   install_validator
   install_player
+  install_addon_wheels
   exit 0
 fi
 echo "setup: creating .venv with $("$PY" --version) (pinned packages, about a minute)" >&2
@@ -72,4 +80,5 @@ sed -i "s#$(pwd)/.venv.partial#$(pwd)/.venv#g" .venv/bin/* 2>/dev/null || true
 echo "$stamp_now" > .venv/.setup-stamp
 install_validator
 install_player
+install_addon_wheels
 echo "setup: .venv ready" >&2

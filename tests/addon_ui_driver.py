@@ -6,11 +6,59 @@ Blender has can be imported besides the bundled wheels).  Prints one RESULT line
 """
 from __future__ import annotations
 
+import importlib.abc
+import importlib.machinery
 import json
+import os
 import sys
+import sysconfig
 import traceback
 
-import bpy
+
+class StockBlenderOnly(importlib.abc.MetaPathFinder):
+    """Refuse imports a stock Blender could not satisfy: only the standard library, Blender's own modules
+    (under the bpy package), numpy (Blender bundles it) and the folders in ``allow`` (the extension's wheels)."""
+
+    STOCK = {"numpy", "bpy", "_bpy", "mathutils", "bmesh", "aud", "gpu", "idprop", "imbuf", "bl_math",
+             "freestyle", "requests", "urllib3", "certifi", "idna", "charset_normalizer", "zstandard"}
+
+    def __init__(self, allow, allow_dev=False):
+        self.allow_dev = allow_dev
+        import bpy as _bpy_probe   # noqa: F401  (imported before the blocker: it is stock)
+        bpy_dir = _bpy_probe.__file__.split(os.sep + "bpy" + os.sep, 1)[0] + os.sep + "bpy"   # site-packages/bpy
+        base = {"base": sys.base_prefix, "platbase": sys.base_prefix, "installed_base": sys.base_prefix}
+        stdlib = [sysconfig.get_paths(vars=base)[k] for k in ("stdlib", "platstdlib")]   # not the venv's
+        self.dirs = [os.path.realpath(d) for d in (*stdlib, bpy_dir, *allow)]
+        self.blocked = set()
+
+    def find_spec(self, name, path=None, target=None):
+        top = name.partition(".")[0]
+        if path is not None or top in self.STOCK or top in sys.builtin_module_names or top == "bl_ext":
+            return None
+        if top == "quake_addon" and not self.allow_dev:   # the development copy: use the installed one
+            return self._refuse(name)
+        # look only where a stock Blender looks: its own folders and the extension's wheels
+        allowed = [p for p in sys.path if any(os.path.realpath(p or ".") == d or
+                                              os.path.realpath(p or ".").startswith(d + os.sep) for d in self.dirs)]
+        spec = importlib.machinery.PathFinder.find_spec(name, allowed)
+        if spec is not None:
+            return spec
+        if importlib.machinery.PathFinder.find_spec(name) is None:
+            return None                   # not installed anywhere: the normal ImportError
+        return self._refuse(name)
+
+    def _refuse(self, name):
+        self.blocked.add(name.partition(".")[0])
+        raise ModuleNotFoundError(f"No module named {name!r} (not in a stock Blender)", name=name)
+
+
+BLOCKER = None
+if "--" in sys.argv and json.loads(sys.argv[sys.argv.index("--") + 1]).get("stock_only"):
+    _cfg = json.loads(sys.argv[sys.argv.index("--") + 1])
+    BLOCKER = StockBlenderOnly(_cfg.get("allow", []), allow_dev=not _cfg.get("installed"))
+    sys.meta_path.insert(0, BLOCKER)
+
+import bpy  # noqa: E402
 
 
 class FakeLayout:
@@ -166,4 +214,6 @@ if __name__ == "__main__":
         result = main(cfg)
     except Exception:     # the test prints it
         result = {"crash": traceback.format_exc()}
+    if BLOCKER is not None:
+        result["blocked"] = sorted(BLOCKER.blocked)
     print("RESULT " + json.dumps(result))

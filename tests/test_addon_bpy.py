@@ -59,8 +59,8 @@ def test_register_operators_and_panel(tmp_path):
 
 
 def test_extension_builds_validates_and_installs(tmp_path):
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--out", str(tmp_path / "ext")],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--out", str(tmp_path / "ext"),
+                        "--platforms", "none"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     zip_path = r.stdout.strip().splitlines()[-1]
     out = run_blender_python(f"""

@@ -82,3 +82,31 @@ def test_stage_job_reports_progress_cancels_and_fails_in_one_line(tmp_path):
         time.sleep(0.05)
     slow.cancel()
     assert slow.wait(timeout_s=30) != 0 and slow.cancelled and 0 < slow.fraction < 0.5
+
+
+def test_extension_zip_works_in_a_stock_blender(tmp_path):
+    """The linux-x64 zip (with its wheels) installs and enables in a fresh bpy where only what a stock Blender has
+    imports, plus the wheels Blender installed from the zip; its operators run; disabling it leaves nothing."""
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--out", str(tmp_path / "ext"),
+                        "--platforms", "linux-x64", "--offline"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    (zip_path,) = [ln for ln in r.stdout.splitlines() if ln.endswith(".zip")]
+    assert zip_path.endswith("quake_addon-0.1.0-linux_x64.zip")
+    bf.build_room_model(tmp_path / "scene")
+    user = tmp_path / "blender_user"
+    cfg = {"record": str(bf.JMA_RECORD), "motion": str(tmp_path / "motion.npz"), "scene": str(tmp_path / "scene"),
+           "installed": True, "zip": zip_path, "stock_only": True, "allow": [str(user)]}
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    r2 = subprocess.run([sys.executable, str(DRIVER), "--", json.dumps(cfg)], capture_output=True, text=True,
+                        timeout=600, cwd=tmp_path, env=dict(env, BLENDER_USER_RESOURCES=str(user)))
+    lines = [ln for ln in r2.stdout.splitlines() if ln.startswith("RESULT ")]
+    assert lines, r2.stderr[-3000:]
+    res = json.loads(lines[-1][len("RESULT "):])
+    assert "crash" not in res, res.get("crash")
+    assert res["module"] == "bl_ext.user_default.quake_addon"
+    for op in ("intensity", "motion", "load", "merge", "split", "fixed", "ghost", "write_back"):
+        assert res[op] == ["FINISHED"], (op, res[op])
+    # what the blocker refused is optional (the pipeline's open3d, trimesh's extras, scipy's Cython probe)
+    assert set(res["blocked"]) <= {"open3d", "lxml", "networkx", "cython", "Cython", "rtree", "shapely"}, res["blocked"]
+    assert res["no_folder"].strip() == "Error: choose the experience folder first"
+    assert res["left_types"] == [] and not res["scene_prop_left"] and not res["menu_left"]

@@ -338,7 +338,8 @@ class QUAKE_OT_run_stage(bpy.types.Operator):
 
     def _start(self, context):
         from ..jobs import Job
-        argv = _pipeline_prefix(context) + stage_job_argv(context, self.stage)
+        tail = stage_job_argv(context, self.stage)          # the user's inputs first: their errors first
+        argv = _pipeline_prefix(context) + tail
         s = context.scene.quake
         s.job_stage, s.job_status, s.job_progress, s.job_running, s.job_cancel = self.stage, "starting", 0.0, True, False
         return Job(argv, env=dict(os.environ, PYTHONUNBUFFERED="1"))
