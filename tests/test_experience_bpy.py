@@ -21,7 +21,7 @@ import pytest
 import blender_fixtures as bf
 from conftest import ROOT
 
-from quake_addon.blender.viewer import BODY_RADIUS_M, HeadModel, footprint, head_motion, place_viewer
+from quake_addon.experience.viewer import BODY_RADIUS_M, HeadModel, footprint, head_motion, place_viewer
 from quake_addon.geometry import distance_to_polygon
 
 RECORD = str(bf.JMA_RECORD)
@@ -290,7 +290,7 @@ def test_head_motion_zero_bounded_lagging():
     assert z[int(rate) + 1, 1] < -0.05 and abs(z[-1, 1]) < 1e-4
     # resonance where the model says (bilinear pre-warped at f_n)
     from scipy import signal
-    from quake_addon.blender.viewer import relative_filter
+    from quake_addon.experience.viewer import relative_filter
     hm = HeadModel()
     b_, a_ = relative_filter(hm.horizontal_hz, hm.horizontal_zeta, rate)
     _, h = signal.freqz(b_, a_, worN=[hm.horizontal_hz], fs=rate)

@@ -317,8 +317,9 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, opt: Experienc
     from .export_gltf import export_glb_document
     from .recording import load_trajectories
     from .session import run_build, save_blend
-    from .viewer import (CAMERA_NAME, apply_viewer, floor_displacement_at_frames, head_motion, HeadModel,
-                         place_viewer)
+    from ..experience.viewer import (CAMERA_NAME, floor_displacement_at_frames, head_motion, HeadModel,
+                                     place_viewer)
+    from .viewer import apply_viewer
 
     out_dir.mkdir(parents=True, exist_ok=True)
     model = load_scene_model(scene_folder)     # fail early on a bad model, before the record work
