@@ -318,3 +318,83 @@ def test_quake_build_runs_on_the_reconstructed_scene(recon, tmp_path):
     assert len(summary["objects"]) == 3
     assert summary["rest_ok"] and summary["rest_max_displacement_mm"] < 1.0     # every object rests
     assert (exp / "experience.glb").stat().st_size > 1000
+
+
+def test_a_scan_pose_fixed_by_hand_reruns_the_stages_after_the_alignment(tiny3, recon, tmp_path):
+    """Move one scan 8 cm and 3° in the room frame (what the add-on's Fix Scan Pose stores): the alignment is
+    reused, the frame and what follows are redone, and the scan sits where it was put relative to the others."""
+    from quake_addon.geometry import quat_to_matrix, rot_z
+    from quake_addon.recon.pose_overrides import clear_pose_overrides, set_pose_override
+    from quake_addon.scene_model import load_scene_model
+    out = tmp_path / "scene"
+    shutil.copytree(recon[0], out)
+    before = load_scene_model(out)
+    spots = {s.id: s.pose.matrix() for s in before.scan_spots}
+    moved_id, ref_id = sorted(spots)[1], sorted(spots)[0]
+    target = spots[moved_id].copy()
+    target[:3, :3] = rot_z(np.radians(3.0)) @ target[:3, :3]
+    target[:3, 3] += [0.08, -0.05, 0.0]
+    set_pose_override(out, moved_id, target)
+    again = reconstruct([tiny3[1]], out, until="frame", progress=None)
+    assert again["stages"]["align"]["reused"] and again["stages"]["align"]["fixed_by_hand"] == [moved_id]
+    assert not again["stages"]["frame"]["reused"]
+    after = {s.id: s.pose.matrix() for s in load_scene_model(out).scan_spots}
+    # relative to the reference scan, the moved one is exactly where the artist put it
+    want = np.linalg.inv(spots[ref_id]) @ target
+    got = np.linalg.inv(after[ref_id]) @ after[moved_id]
+    assert np.allclose(got, want, atol=1e-6)
+    assert clear_pose_overrides(out)
+    back = reconstruct([tiny3[1]], out, until="frame", progress=None)
+    assert "fixed_by_hand" not in back["stages"]["align"] and back["stages"]["frame"]["reused"] is False
+    with pytest.raises(Exception, match="not in the reconstruction"):
+        set_pose_override(out, "no_such_scan", target)
+        reconstruct([tiny3[1]], out, until="frame", progress=None)
+
+
+@pytest.mark.bpy
+def test_addon_imports_the_scans_and_fixes_a_pose(tiny3, recon, tmp_path):
+    """In Blender: Import Scans puts each spot's cloud at its pose; moving one and Fix Scan Pose re-runs the
+    reconstruction (a background job, here blocking) with the scan where it was put."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+    from quake_addon.scene_model import load_scene_model
+    out = tmp_path / "scene"
+    shutil.copytree(recon[0], out)
+    spots = {s.id: s.pose for s in load_scene_model(out).scan_spots}
+    moved = sorted(spots)[1]
+    code = textwrap.dedent(f"""
+        import json, bpy, quake_addon
+        quake_addon.register()
+        s = bpy.context.scene.quake
+        s.clouds_path, s.scene_path, s.recon_until = {str(tiny3[1])!r}, {str(out)!r}, "frame"
+        r1 = list(bpy.ops.quake.import_scans())
+        obs = {{o["quake_id"]: o for o in bpy.data.objects if o.get("quake_role") == "scan_spot"}}
+        placed = {{k: list(o.location) for k, o in obs.items()}}
+        points = {{k: len(o.data.vertices) for k, o in obs.items()}}
+        bpy.ops.object.select_all(action="DESELECT")
+        ob = obs[{moved!r}]
+        ob.select_set(True)
+        ob.location.x += 0.05
+        bpy.context.view_layer.update()
+        r2 = list(bpy.ops.quake.fix_scan_pose(rerun=True))
+        print("RESULT " + json.dumps(dict(r1=r1, r2=r2, placed=placed, points=points, status=s.job_status)))
+    """)
+    (tmp_path / "drive.py").write_text(code)
+    r = subprocess.run([sys.executable, str(tmp_path / "drive.py")], capture_output=True, text=True, timeout=600,
+                       env=dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "bu")), cwd=tmp_path)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("RESULT ")]
+    assert lines, r.stderr[-3000:]
+    res = json.loads(lines[-1][len("RESULT "):])
+    assert res["r1"] == ["FINISHED"] and res["r2"] == ["FINISHED"], res
+    assert set(res["placed"]) == set(spots) and all(n > 1000 for n in res["points"].values())
+    for k, loc in res["placed"].items():
+        assert np.allclose(loc, spots[k].location, atol=1e-5)
+    after = {s.id: s.pose for s in load_scene_model(out).scan_spots}
+    ref = sorted(spots)[0]
+    d_before = np.asarray(spots[moved].location) - np.asarray(spots[ref].location)
+    d_after = np.asarray(after[moved].location) - np.asarray(after[ref].location)
+    # the room frame is refitted, so compare the scan's offset from the reference scan (rotated with the frame)
+    assert np.linalg.norm(d_after) == pytest.approx(np.linalg.norm(d_before + [0.05, 0, 0]), abs=2e-3)
+    assert res["status"].startswith("done")

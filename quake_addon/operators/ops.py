@@ -291,6 +291,120 @@ class QUAKE_OT_delete_ghost(_TouchUp, bpy.types.Operator):
 
 
 # --------------------------------------------------------------------------
+# scans: the preprocessed spots, and scan poses fixed by hand
+# --------------------------------------------------------------------------
+SCAN_COLLECTION = "Quake scans"
+MAX_SCAN_POINTS = 150_000
+
+
+def _points_node_group():
+    """Geometry nodes "Mesh to Points": loose vertices are invisible in object mode, points are not."""
+    ng = bpy.data.node_groups.get("Quake scan points")
+    if ng is None:
+        ng = bpy.data.node_groups.new("Quake scan points", "GeometryNodeTree")
+        ng.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+        ng.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+        gin, gout = ng.nodes.new("NodeGroupInput"), ng.nodes.new("NodeGroupOutput")
+        to_points = ng.nodes.new("GeometryNodeMeshToPoints")
+        to_points.inputs["Radius"].default_value = 0.006
+        ng.links.new(gin.outputs[0], to_points.inputs["Mesh"])
+        ng.links.new(to_points.outputs["Points"], gout.inputs[0])
+    return ng
+
+
+def import_scans(context, clouds: str, scene_folder: str | None) -> list:
+    """One point object per preprocessed spot (its cloud.ply, every k-th point), placed at the scene model's
+    scan pose when there is one; the panoramas as images."""
+    import numpy as np
+    from ..preprocess.point_cloud import read_point_cloud
+    clouds = Path(clouds)
+    spots = sorted(p for p in clouds.iterdir() if (p / "cloud.ply").is_file()) if clouds.is_dir() else []
+    if not spots:
+        raise QuakeError("no preprocessed spots (spot folders with cloud.ply) here", clouds)
+    poses = {}
+    if scene_folder and (Path(scene_folder) / "scene.json").is_file():
+        from ..scene_model import load_scene_model
+        poses = {sp.id: sp.pose for sp in load_scene_model(scene_folder).scan_spots}
+    col = bpy.data.collections.get(SCAN_COLLECTION) or bpy.data.collections.new(SCAN_COLLECTION)
+    col["quake_collection"] = True
+    if col.name not in context.scene.collection.children:
+        context.scene.collection.children.link(col)
+    made = []
+    for spot in spots:
+        name = spot.name
+        old = next((o for o in bpy.data.objects if o.get("quake_role") == "scan_spot" and o.get("quake_id") == name),
+                   None)
+        if old is not None:
+            bpy.data.objects.remove(old, do_unlink=True)
+        cloud = read_point_cloud(spot / "cloud.ply")
+        step = max(1, len(cloud.points) // MAX_SCAN_POINTS)
+        pts = np.asarray(cloud.points[::step], np.float32)
+        me = bpy.data.meshes.new(f"Scan {name}")
+        me.vertices.add(len(pts))
+        me.vertices.foreach_set("co", pts.ravel())
+        if cloud.colors is not None:
+            c = np.asarray(cloud.colors[::step], np.float32)
+            c = c / 255.0 if c.max() > 1.0 else c
+            attr = me.color_attributes.new("Col", "FLOAT_COLOR", "POINT")
+            attr.data.foreach_set("color", np.column_stack([c[:, :3], np.ones(len(c), np.float32)]).ravel())
+        me.update()
+        ob = bpy.data.objects.new(f"Scan {name}", me)
+        ob["quake_role"], ob["quake_id"] = "scan_spot", name
+        ob.rotation_mode = "QUATERNION"
+        if name in poses:
+            ob.location, ob.rotation_quaternion = poses[name].location, poses[name].rotation
+        ob.modifiers.new("Points", "NODES").node_group = _points_node_group()
+        col.objects.link(ob)
+        pano = spot / "panorama.png"
+        if pano.is_file() and bpy.data.images.get(f"Panorama {name}") is None:
+            bpy.data.images.load(str(pano)).name = f"Panorama {name}"
+        made.append(ob)
+    return made
+
+
+class QUAKE_OT_import_scans(QuakeOperator, bpy.types.Operator):
+    """Show the preprocessed spots: each spot's point cloud (at its reconstructed pose) and its panorama"""
+
+    bl_idname = "quake.import_scans"
+    bl_label = "Import Scans"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def run(self, context):
+        s = context.scene.quake
+        obs = import_scans(context, _need(s.clouds_path, "clouds folder"), _abspath(s.scene_path))
+        return f"imported {len(obs)} spots into the '{SCAN_COLLECTION}' collection"
+
+
+class QUAKE_OT_fix_scan_pose(QuakeOperator, bpy.types.Operator):
+    """Keep the selected scans where you moved them (an alignment the automation got wrong), then reconstruct
+    the stages after the alignment with it"""
+
+    bl_idname = "quake.fix_scan_pose"
+    bl_label = "Fix Scan Pose"
+    rerun: BoolProperty(name="Reconstruct", default=True, description="Re-run the reconstruction afterwards")
+
+    @classmethod
+    def poll(cls, context):
+        return any(o.get("quake_role") == "scan_spot" for o in context.selected_objects)
+
+    def run(self, context):
+        import numpy as np
+        from ..recon.pose_overrides import set_pose_override
+        folder = _scene_folder(context)
+        fixed = []
+        for ob in context.selected_objects:
+            if ob.get("quake_role") == "scan_spot":
+                set_pose_override(folder, ob["quake_id"], np.array(ob.matrix_world, dtype=float))
+                fixed.append(ob["quake_id"])
+        message = f"stored the pose of {', '.join(fixed)} in {folder}/recon/pose_overrides.json"
+        if self.rerun:
+            mode = "INVOKE_DEFAULT" if context.window is not None else "EXEC_DEFAULT"
+            bpy.ops.quake.run_stage(mode, stage="reconstruct")
+            message += "; reconstructing"
+        return message
+
+
+# --------------------------------------------------------------------------
 # background stages
 # --------------------------------------------------------------------------
 def stage_job_argv(context, stage: str) -> list[str]:
@@ -533,6 +647,7 @@ class QUAKE_OT_export_gltf(ExportHelper, QuakeOperator, bpy.types.Operator):
 
 
 CLASSES = (QUAKE_OT_record_intensity, QUAKE_OT_make_motion, QUAKE_OT_load_scene_model, QUAKE_OT_import_scene_model,
+           QUAKE_OT_import_scans, QUAKE_OT_fix_scan_pose,
            QUAKE_OT_write_back_scene_model, QUAKE_OT_merge_objects, QUAKE_OT_split_object, QUAKE_OT_mark_fixed,
            QUAKE_OT_delete_ghost, QUAKE_OT_run_stage, QUAKE_OT_cancel_stage, QUAKE_OT_load_experience,
            QUAKE_OT_jump_to_impact, QUAKE_OT_mixdown, QUAKE_OT_export_gltf)

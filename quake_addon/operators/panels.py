@@ -36,12 +36,16 @@ class QUAKE_PT_scan(_Panel, bpy.types.Panel):
         layout, s = self.layout, context.scene.quake
         layout.prop(s, "session_path")
         layout.prop(s, "clouds_path")
-        layout.operator(ops.QUAKE_OT_run_stage.bl_idname, text="Preprocess", icon="IMAGE_DATA").stage = "preprocess"
+        row = layout.row(align=True)
+        row.operator(ops.QUAKE_OT_run_stage.bl_idname, text="Preprocess", icon="IMAGE_DATA").stage = "preprocess"
+        row.operator(ops.QUAKE_OT_import_scans.bl_idname, icon="POINTCLOUD_DATA")
         row = layout.row(align=True)
         row.prop(s, "recon_until")
         row.prop(s, "recon_force", toggle=True)
         layout.prop(s, "scene_path")
-        layout.operator(ops.QUAKE_OT_run_stage.bl_idname, text="Reconstruct", icon="MESH_CUBE").stage = "reconstruct"
+        row = layout.row(align=True)
+        row.operator(ops.QUAKE_OT_run_stage.bl_idname, text="Reconstruct", icon="MESH_CUBE").stage = "reconstruct"
+        row.operator(ops.QUAKE_OT_fix_scan_pose.bl_idname, icon="ORIENTATION_GLOBAL")
         _job_box(layout, s, ("preprocess", "reconstruct"))
 
 

@@ -57,6 +57,7 @@ from .inputs import ReconError, ScanInput, load_scan_inputs
 from .room_frame import FrameParams, RoomFrame, extract_room_frame, merge_scans
 from .scan_alignment import AlignmentParams, AlignmentResult, align_scans
 from .object_collider import ObjectParams, make_object_model, write_object
+from .pose_overrides import apply_pose_overrides, load_pose_overrides
 from .object_seating import (SeatingParams, add_foot, add_support_surface, carve_overlaps, carve_support,
                              seat_on_support, support_top)
 from .patch_extraction import PatchParams, scan_patches
@@ -452,6 +453,12 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
             cache.put("align", k_align, align.to_dict())
         summary["stages"]["align"] = {"reused": cached is not None, "seconds": round(time.perf_counter() - t0, 3),
                                       "metrics": align.metrics(), "suspicious": align.suspicious}
+        overrides = load_pose_overrides(out)
+        if overrides:     # poses fixed by hand: the later stages see them (and their key)
+            align = dataclasses.replace(align, poses=apply_pose_overrides(align.names, align.poses, overrides))
+            k_align = _key(k_align, {k: v.round(9).tolist() for k, v in sorted(overrides.items())})
+            summary["stages"]["align"]["fixed_by_hand"] = sorted(overrides)
+            say(f"align: pose(s) fixed by hand: {', '.join(sorted(overrides))} ({out / CACHE / 'pose_overrides.json'})")
 
         t0 = time.perf_counter()
         merged, colours, scan_index = merge_scans(scans, align.poses, params.merged_sample_m)
