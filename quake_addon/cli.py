@@ -429,6 +429,14 @@ def cmd_hazard(args) -> int:
     return 0
 
 
+def cmd_retexture(args) -> int:
+    from .recon.object_retexture import retexture_object
+    res = retexture_object(args.scene, args.object, mesh_file=args.mesh, reach_m=args.reach)
+    _emit(args, res, f"{args.scene}: {args.object} re-baked from {res['points']:,} cloud points: {res['texture']} "
+                     f"({res['metrics'].get('width')}x{res['metrics'].get('height')} texels)")
+    return 0
+
+
 def cmd_serve(args) -> int:
     from .player import make_server, player_url
     server = make_server(args.experience, host=args.host, port=args.port, quiet=not args.verbose)
@@ -580,6 +588,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     add_building_args(s)
     s.set_defaults(func=cmd_hazard)
+
+    s = sub.add_parser("retexture", help="re-bake one object's texture from the reconstruction's merged cloud "
+                                         "(after its mesh was edited)")
+    s.add_argument("scene", metavar="SCENE", help="scene-model folder made by quake reconstruct")
+    s.add_argument("--object", required=True, help="the object's id")
+    s.add_argument("--mesh", help="the edited mesh (.glb/.ply, object space; default: the scene model's)")
+    s.add_argument("--reach", type=float, default=0.06, help="cloud points this near the surface count, m")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_retexture)
 
     s = sub.add_parser("serve", help="serve an experience folder with the web player (three.js + WebXR, "
                                      "baked or live physics) on local HTTP")

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 from .errors import QuakeError
 
-STAGES = ("preprocess", "reconstruct", "build", "render", "hazard")
+STAGES = ("preprocess", "reconstruct", "retexture", "build", "render", "hazard")
 _FRACTION = re.compile(r"\[(\d+)/(\d+)\]|(\d{1,3}(?:\.\d+)?)\s?%")
 
 
@@ -65,6 +65,8 @@ def stage_argv(stage: str, *, inputs: list[str], out: str, extra: list[str] | No
         return [command, scene, "--quake", *records, "--out", out, *(extra or [])]
     if command == "hazard":
         return [command, inputs[0], "--records", *inputs[1:], "--out", out, *(extra or [])]
+    if command == "retexture":          # in place: the scene folder is both input and output
+        return [command, inputs[0], *(extra or [])]
     return [command, *inputs, "--out", out, *(extra or [])]
 
 

@@ -398,3 +398,64 @@ def test_addon_imports_the_scans_and_fixes_a_pose(tiny3, recon, tmp_path):
     # the room frame is refitted, so compare the scan's offset from the reference scan (rotated with the frame)
     assert np.linalg.norm(d_after) == pytest.approx(np.linalg.norm(d_before + [0.05, 0, 0]), abs=2e-3)
     assert res["status"].startswith("done")
+
+
+def test_retexture_rebakes_an_object_from_the_merged_cloud(recon, tmp_path):
+    """quake retexture: new mesh and texture files named in scene.json, the colours the original texture has."""
+    import subprocess
+    import sys
+    from PIL import Image
+    from quake_addon.scene_model import load_scene_model
+    out = tmp_path / "scene"
+    shutil.copytree(recon[0], out)
+    before = load_scene_model(out)
+    so = max(before.objects, key=lambda o: o.collider_volume())
+    r = subprocess.run([sys.executable, "-m", "quake_addon", "retexture", str(out), "--object", so.id, "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    after = load_scene_model(out).object_by_id(so.id)
+    assert after.texture == res["texture"] != so.texture and after.mesh == res["mesh"] and res["points"] > 500
+    assert (out / so.texture).is_file()                                  # the old texture is kept
+    old_px = np.asarray(Image.open(out / so.texture).convert("RGB"), float).reshape(-1, 3).mean(axis=0)
+    new_px = np.asarray(Image.open(out / after.texture).convert("RGB"), float).reshape(-1, 3).mean(axis=0)
+    assert np.abs(old_px - new_px).max() < 25                            # same object, same colours
+    bad = subprocess.run([sys.executable, "-m", "quake_addon", "retexture", str(out), "--object", "ghost"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 1 and "no object 'ghost'" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.bpy
+def test_addon_rebakes_the_active_objects_texture(recon, tmp_path):
+    """In Blender: load the reconstruction, Re-bake Texture on one object (its mesh as Blender has it) runs
+    `quake retexture` as a job and reloads the scene with the new texture."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+    from quake_addon.scene_model import load_scene_model
+    out = tmp_path / "scene"
+    shutil.copytree(recon[0], out)
+    first = load_scene_model(out).objects[0]
+    code = textwrap.dedent(f"""
+        import json, bpy, quake_addon
+        quake_addon.register()
+        s = bpy.context.scene.quake
+        s.scene_path = {str(out)!r}
+        r1 = list(bpy.ops.quake.load_scene_model())
+        ob = [o for o in bpy.data.objects if o.get("quake_role") == "object" and o["quake_id"] == {first.id!r}][0]
+        bpy.ops.object.select_all(action="DESELECT")
+        ob.select_set(True)
+        bpy.context.view_layer.objects.active = ob
+        r2 = list(bpy.ops.quake.retexture_object())
+        print("RESULT " + json.dumps(dict(r1=r1, r2=r2, status=s.job_status)))
+    """)
+    (tmp_path / "drive.py").write_text(code)
+    r = subprocess.run([sys.executable, str(tmp_path / "drive.py")], capture_output=True, text=True, timeout=600,
+                       env=dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "bu")), cwd=tmp_path)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("RESULT ")]
+    assert lines, r.stderr[-3000:]
+    res = json.loads(lines[-1][len("RESULT "):])
+    assert res["r1"] == ["FINISHED"] and res["r2"] == ["FINISHED"] and res["status"].startswith("done"), res
+    after = load_scene_model(out).object_by_id(first.id)
+    assert after.texture != first.texture and "_rebaked_" in after.texture and after.extras["rebaked"]["points"] > 100

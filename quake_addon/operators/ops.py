@@ -404,10 +404,41 @@ class QUAKE_OT_fix_scan_pose(QuakeOperator, bpy.types.Operator):
         return message
 
 
+class QUAKE_OT_retexture_object(QuakeOperator, bpy.types.Operator):
+    """Re-bake the active object's texture for its mesh as it is now (after a merge, a split or mesh edits),
+    from the reconstruction's merged cloud, as a background job"""
+
+    bl_idname = "quake.retexture_object"
+    bl_label = "Re-bake Texture"
+
+    @classmethod
+    def poll(cls, context):
+        return len(_quake_objects(context)) == 1
+
+    def run(self, context):
+        import numpy as np
+        from ..scene_model import write_mesh
+        folder = _scene_folder(context)
+        ob = _quake_objects(context)[0]
+        me = ob.data
+        v = np.empty(len(me.vertices) * 3, np.float64)
+        me.vertices.foreach_get("co", v)
+        v = v.reshape(-1, 3) + np.asarray(ob.get("quake_com", (0.0, 0.0, 0.0)), float)   # scene-model object space
+        me.calc_loop_triangles()
+        f = np.empty(len(me.loop_triangles) * 3, np.int64)
+        me.loop_triangles.foreach_get("vertices", f)
+        ident = str(ob["quake_id"])          # the scene is rebuilt when the job ends: keep the id, not the object
+        path = write_mesh(folder, f"objects/{ident}-edited.ply", v, f.reshape(-1, 3))
+        mode = "INVOKE_DEFAULT" if context.window is not None else "EXEC_DEFAULT"
+        bpy.ops.quake.run_stage(mode, stage="retexture",
+                                extra_args=json.dumps(["--object", ident, "--mesh", str(path)]))
+        return f"re-baking {ident}'s texture"
+
+
 # --------------------------------------------------------------------------
 # background stages
 # --------------------------------------------------------------------------
-def stage_job_argv(context, stage: str) -> list[str]:
+def stage_job_argv(context, stage: str, extra: list[str] | None = None) -> list[str]:
     """The pipeline arguments of ``stage`` from the scene settings."""
     from ..jobs import stage_argv
     s = context.scene.quake
@@ -418,6 +449,9 @@ def stage_job_argv(context, stage: str) -> list[str]:
         extra = ["--until", s.recon_until] + (["--force"] if s.recon_force else [])
         return stage_argv("reconstruct", inputs=[_need(s.clouds_path, "clouds folder")],
                           out=_need(s.scene_path, "scene-model folder"), extra=extra)
+    if stage == "retexture":
+        return stage_argv("retexture", inputs=[_need(s.scene_path, "scene-model folder")], out="in place",
+                          extra=extra or [])
     render = s.render if stage == "render" else "none"
     options = experience_options(s, render=render)
     return stage_argv(stage, inputs=[_need(s.scene_path, "scene-model folder"), *_record_paths(s)],
@@ -439,7 +473,10 @@ class QUAKE_OT_run_stage(bpy.types.Operator):
     stage: EnumProperty(name="Stage", items=[("preprocess", "Preprocess", "panoramas, filtered ranges, clouds"),
                                             ("reconstruct", "Reconstruct", "scene model from the clouds"),
                                             ("build", "Build Experience", "simulation, sound, viewer, glTF"),
-                                            ("render", "Render", "stereo frames of the built experience")])
+                                            ("render", "Render", "stereo frames of the built experience"),
+                                            ("retexture", "Re-bake Texture", "one object's texture from the cloud")])
+    extra_args: StringProperty(name="Extra arguments", default="", options={"HIDDEN"},
+                               description="JSON list of further arguments of the stage")
     load_result: BoolProperty(name="Load result", default=True,
                               description="Load the scene model / experience when the stage is done")
 
@@ -452,7 +489,8 @@ class QUAKE_OT_run_stage(bpy.types.Operator):
 
     def _start(self, context):
         from ..jobs import Job
-        tail = stage_job_argv(context, self.stage)          # the user's inputs first: their errors first
+        extra = json.loads(self.extra_args) if self.extra_args else None
+        tail = stage_job_argv(context, self.stage, extra)    # the user's inputs first: their errors first
         argv = _pipeline_prefix(context) + tail
         s = context.scene.quake
         s.job_stage, s.job_status, s.job_progress, s.job_running, s.job_cancel = self.stage, "starting", 0.0, True, False
@@ -475,7 +513,7 @@ class QUAKE_OT_run_stage(bpy.types.Operator):
         message = f"{self.stage}: done in {job.elapsed_s:.0f} s"
         if self.load_result:
             try:
-                if self.stage == "reconstruct":
+                if self.stage in ("reconstruct", "retexture"):
                     message += "; " + QUAKE_OT_load_scene_model.run(self, context)
                 elif self.stage in ("build", "render"):
                     message += "; " + load_experience(context, _abspath(s.experience_path))
@@ -647,7 +685,7 @@ class QUAKE_OT_export_gltf(ExportHelper, QuakeOperator, bpy.types.Operator):
 
 
 CLASSES = (QUAKE_OT_record_intensity, QUAKE_OT_make_motion, QUAKE_OT_load_scene_model, QUAKE_OT_import_scene_model,
-           QUAKE_OT_import_scans, QUAKE_OT_fix_scan_pose,
+           QUAKE_OT_import_scans, QUAKE_OT_fix_scan_pose, QUAKE_OT_retexture_object,
            QUAKE_OT_write_back_scene_model, QUAKE_OT_merge_objects, QUAKE_OT_split_object, QUAKE_OT_mark_fixed,
            QUAKE_OT_delete_ghost, QUAKE_OT_run_stage, QUAKE_OT_cancel_stage, QUAKE_OT_load_experience,
            QUAKE_OT_jump_to_impact, QUAKE_OT_mixdown, QUAKE_OT_export_gltf)

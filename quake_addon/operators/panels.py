@@ -69,7 +69,10 @@ class QUAKE_PT_scene_model(_Panel, bpy.types.Panel):
         row.operator(ops.QUAKE_OT_mark_fixed.bl_idname, text="Fixed").mode = "FIXED"
         row.operator(ops.QUAKE_OT_mark_fixed.bl_idname, text="Room Part").mode = "ROOM"
         row.operator(ops.QUAKE_OT_mark_fixed.bl_idname, text="Free").mode = "FREE"
-        col.operator(ops.QUAKE_OT_delete_ghost.bl_idname, icon="GHOST_ENABLED")
+        row = col.row(align=True)
+        row.operator(ops.QUAKE_OT_delete_ghost.bl_idname, icon="GHOST_ENABLED")
+        row.operator(ops.QUAKE_OT_retexture_object.bl_idname, icon="TEXTURE")
+        _job_box(layout, s, ("retexture",))
         ob = context.active_object
         while ob is not None and ob.get("quake_role") == "part":
             ob = ob.parent
