@@ -53,12 +53,8 @@ def add_build_args(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("scene", metavar="SCENE", help="scene-model folder (scene.json + meshes)")
     p.add_argument("--quake", nargs="+", required=True, metavar="RECORD",
                    help="earthquake record file(s): K-NET/KiK-net files or stem, JMA CSV, PEER AT2, plain CSV")
-    p.add_argument("--intensity", help="target JMA intensity: a number (6.6) or a class (5-, 6-, 6+ ...)")
     p.add_argument("--duration", type=float, default=120.0, help="seconds of shaking (default %(default)s)")
-    p.add_argument("--window", type=float, default=None,
-                   help="record window to take, s (default: --duration; the strongest window of that length)")
-    p.add_argument("--taper", type=float, default=2.0, help="cosine taper at each end, s (default %(default)s)")
-    p.add_argument("--azimuth", type=float, default=0.0, help="compass bearing of the room's +Y axis, degrees")
+    _add_motion_args(p, default_window=None)
     p.add_argument("--render", choices=list(RENDERS), default="none",
                    help="none, preview (Workbench 480x540 per eye, 15 fps, + preview.mp4) or final "
                         "(EEVEE 960x1080 per eye, 75 fps)")
@@ -81,7 +77,6 @@ def add_build_args(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     add_record_format_args(p)
     add_simulation_args(p)
-    add_building_args(p)
     return p
 
 
@@ -93,10 +88,13 @@ def _add_record_args(p: argparse.ArgumentParser) -> None:
 
 
 def _add_motion_args(p: argparse.ArgumentParser, default_window: float | None = 120.0) -> None:
+    """How the record becomes motion: intensity, window, taper, azimuth, storey (motion, rumble, build)."""
     p.add_argument("--intensity", help="target JMA intensity: a number (6.6) or a class (4, 5-, 5+, 6-, 6+, 7, "
                                        "5弱 ...; a class aims at its middle). Default: the record's own")
     p.add_argument("--window", type=float, default=default_window,
-                   help="seconds of strongest shaking to keep (default %(default)s; 0 = whole record)")
+                   help="seconds of strongest shaking to keep (default %(default)s; 0 = whole record)"
+                   if default_window is not None else
+                   "seconds of strongest shaking to take from the record (default: --duration)")
     p.add_argument("--taper", type=float, default=2.0, help="cosine taper at each end, s (default %(default)s)")
     p.add_argument("--azimuth", type=float, default=0.0,
                    help="compass bearing of the room's +Y axis in degrees (default 0: X=east, Y=north)")

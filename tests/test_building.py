@@ -180,12 +180,14 @@ def test_storey_options_are_one_line(tmp_path, capsys, argv, expect):
 def test_quake_build_passes_the_storey_to_the_experience(monkeypatch):
     from quake_addon.blender import experience
     seen = {}
-    monkeypatch.setattr(experience, "build_experience", lambda *a, **kw: seen.update(kw) or {})
+    monkeypatch.setattr(experience, "build_experience", lambda scene, records, out, options, **kw: seen.update(
+        options=options) or {})
     args = experience.build_parser().parse_args(["scene", "--quake", "r.csv", "--out", "x", "--storeys", "12",
                                                  "--storey", "9", "--building", "steel", "--damping", "0.03"])
     experience.run_args(args)
-    assert seen["storey"] == 9 and seen["building"].storeys == 12 and seen["building"].kind == "steel"
-    assert seen["building"].zeta == 0.03
+    opt = seen["options"]
+    assert opt.storey == 9 and opt.building.storeys == 12 and opt.building.kind == "steel"
+    assert opt.building.zeta == 0.03
     args = experience.build_parser().parse_args(["scene", "--quake", "r.csv", "--out", "x"])
     experience.run_args(args)
-    assert seen["building"] is None and seen["storey"] == 1
+    assert seen["options"].building is None and seen["options"].storey == 1
