@@ -199,3 +199,36 @@ def test_gltf_and_outcome_code_import_without_blender():
             "print('bpy' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0 and r.stdout.strip() == "False", r.stderr
+
+
+def test_omi_physics_from_plain_bodies(tmp_path):
+    """add_omi_physics: a dynamic box body, a fixed convex one and the room, in glTF's axes, validator-clean."""
+    from quake_addon.gltf.physics import add_omi_physics
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0, 1]}],
+           "nodes": [{"name": "crate"}, {"name": "vase"}]}
+    tetra = [[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.3]]
+    bodies = [{"node": "crate", "id": "crate", "type": "dynamic", "mass": 12.5, "friction": 0.49, "restitution": 0.1,
+               "parts": [{"name": "crate.part.000", "kind": "box", "size": [0.4, 0.6, 0.2],
+                          "translation": [0.0, 0.1, 0.05], "rotation": [1, 0, 0, 0]}]},
+              {"node": "vase", "id": "vase", "type": "static", "mass": 1.0, "friction": 0.5, "restitution": 0.2,
+               "parts": [{"name": "vase.part.000", "kind": "convex", "vertices": tetra}]}]
+    room = {"parts": [{"name": "Room.collider.000", "kind": "box", "size": [4, 3, 0.25],
+                       "translation": [2, 1.5, -0.125]}], "friction": 0.6, "restitution": 0.1}
+    doc, binary = add_omi_physics(doc, b"", bodies, room, extras={"quake": {"fps": 60}})
+    shapes = doc["extensions"]["OMI_physics_shape"]["shapes"]
+    crate = doc["nodes"][0]
+    assert crate["extensions"]["OMI_physics_body"]["motion"]["mass"] == 12.5
+    assert crate["extras"] == {"quake_id": "crate", "quake_friction": 0.49, "quake_restitution": 0.1}
+    part = doc["nodes"][crate["children"][0]]
+    assert shapes[part["extensions"]["OMI_physics_body"]["collider"]["shape"]]["box"]["size"] == [0.4, 0.2, 0.6]
+    assert part["translation"] == [0.0, 0.05, -0.1]                       # scene (x, y, z) -> glTF (x, z, -y)
+    assert doc["nodes"][1]["extensions"]["OMI_physics_body"]["motion"] == {"type": "static"}
+    hull = shapes[doc["nodes"][doc["nodes"][1]["children"][0]]["extensions"]["OMI_physics_body"]["collider"]["shape"]]
+    pts = read_accessor(doc, binary, doc["meshes"][hull["convex"]["mesh"]]["primitives"][0]["attributes"]["POSITION"])
+    assert pts.max(axis=0) == pytest.approx([0.1, 0.3, 0.0]) and pts.min(axis=0) == pytest.approx([0, 0, -0.1])
+    room_node = doc["nodes"][doc["scenes"][0]["nodes"][-1]]
+    assert room_node["extras"]["quake_room"] and room_node["extensions"]["OMI_physics_body"]["motion"]["type"] == "static"
+    (tmp_path / "omi.glb").write_bytes(write_glb(doc, binary))
+    from quake_addon.gltf.validator import validate_glb
+    report = validate_glb(tmp_path / "omi.glb", validator_dir())
+    assert report["issues"]["numErrors"] == 0, report["issues"]["messages"][:5]
