@@ -351,13 +351,21 @@ def test_a_scan_pose_fixed_by_hand_reruns_the_stages_after_the_alignment(tiny3, 
         reconstruct([tiny3[1]], out, until="frame", progress=None)
 
 
+def _drive_blender(code: str, tmp_path) -> dict:
+    """Run ``code`` (a script that prints ``RESULT <json>``) in a fresh bpy process; its result."""
+    import os
+    (tmp_path / "drive.py").write_text(code)
+    r = subprocess.run([sys.executable, str(tmp_path / "drive.py")], capture_output=True, text=True, timeout=600,
+                       env=dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "bu")), cwd=tmp_path)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("RESULT ")]
+    assert lines, r.stderr[-3000:]
+    return json.loads(lines[-1][len("RESULT "):])
+
+
 @pytest.mark.bpy
 def test_addon_imports_the_scans_and_fixes_a_pose(tiny3, recon, tmp_path):
     """In Blender: Import Scans puts each spot's cloud at its pose; moving one and Fix Scan Pose re-runs the
     reconstruction (a background job, here blocking) with the scan where it was put."""
-    import os
-    import subprocess
-    import sys
     import textwrap
     from quake_addon.scene_model import load_scene_model
     out = tmp_path / "scene"
@@ -381,12 +389,7 @@ def test_addon_imports_the_scans_and_fixes_a_pose(tiny3, recon, tmp_path):
         r2 = list(bpy.ops.quake.fix_scan_pose(rerun=True))
         print("RESULT " + json.dumps(dict(r1=r1, r2=r2, placed=placed, points=points, status=s.job_status)))
     """)
-    (tmp_path / "drive.py").write_text(code)
-    r = subprocess.run([sys.executable, str(tmp_path / "drive.py")], capture_output=True, text=True, timeout=600,
-                       env=dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "bu")), cwd=tmp_path)
-    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("RESULT ")]
-    assert lines, r.stderr[-3000:]
-    res = json.loads(lines[-1][len("RESULT "):])
+    res = _drive_blender(code, tmp_path)
     assert res["r1"] == ["FINISHED"] and res["r2"] == ["FINISHED"], res
     assert set(res["placed"]) == set(spots) and all(n > 1000 for n in res["points"].values())
     for k, loc in res["placed"].items():
@@ -402,8 +405,6 @@ def test_addon_imports_the_scans_and_fixes_a_pose(tiny3, recon, tmp_path):
 
 def test_retexture_rebakes_an_object_from_the_merged_cloud(recon, tmp_path):
     """quake retexture: new mesh and texture files named in scene.json, the colours the original texture has."""
-    import subprocess
-    import sys
     from PIL import Image
     from quake_addon.scene_model import load_scene_model
     out = tmp_path / "scene"
@@ -429,9 +430,6 @@ def test_retexture_rebakes_an_object_from_the_merged_cloud(recon, tmp_path):
 def test_addon_rebakes_the_active_objects_texture(recon, tmp_path):
     """In Blender: load the reconstruction, Re-bake Texture on one object (its mesh as Blender has it) runs
     `quake retexture` as a job and reloads the scene with the new texture."""
-    import os
-    import subprocess
-    import sys
     import textwrap
     from quake_addon.scene_model import load_scene_model
     out = tmp_path / "scene"
@@ -450,12 +448,7 @@ def test_addon_rebakes_the_active_objects_texture(recon, tmp_path):
         r2 = list(bpy.ops.quake.retexture_object())
         print("RESULT " + json.dumps(dict(r1=r1, r2=r2, status=s.job_status)))
     """)
-    (tmp_path / "drive.py").write_text(code)
-    r = subprocess.run([sys.executable, str(tmp_path / "drive.py")], capture_output=True, text=True, timeout=600,
-                       env=dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "bu")), cwd=tmp_path)
-    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("RESULT ")]
-    assert lines, r.stderr[-3000:]
-    res = json.loads(lines[-1][len("RESULT "):])
+    res = _drive_blender(code, tmp_path)
     assert res["r1"] == ["FINISHED"] and res["r2"] == ["FINISHED"] and res["status"].startswith("done"), res
     after = load_scene_model(out).object_by_id(first.id)
     assert after.texture != first.texture and "_rebaked_" in after.texture and after.extras["rebaked"]["points"] > 100

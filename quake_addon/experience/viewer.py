@@ -77,14 +77,8 @@ except for their own head's lag: the camera's offset from its rest pose is
 the head's displacement relative to the floor, ``z(t)`` (not ``z - d``:
 ``d`` is the room's own motion, which the room frame has removed).
 
-Stereo camera (``quake_addon.blender.viewer.apply_viewer``, bpy)
-------------------------------------------
-Blender cameras look along local -Z with +Y up.  100 degrees horizontal
-field of view per eye (the DK2's nominal 100 degrees), interocular 64 mm
-(the adult mean), PARALLEL convergence: an HMD shows each eye its own
-image through parallel optics, so the eye cameras must be parallel; toe-in
-would make vertical parallax, off-axis would converge at a distance the
-display does not have.
+The stereo HMD camera itself (field of view, interocular, convergence) is made in
+``quake_addon.blender.viewer.apply_viewer``.
 """
 from __future__ import annotations
 
