@@ -66,7 +66,7 @@ for (const [file, variant] of [['experience.glb', 'baked'], ['experience_live.gl
   if (variant === 'baked') {
     check(!bodies.dynamic && bodies.kinematic > 0 && roomType === 'static', `${file}: bodies ${JSON.stringify(bodies)}, room ${roomType}`);
   } else {
-    check(bodies.dynamic > 0 && bodies.kinematic === 1 && roomType === 'kinematic', `${file}: bodies ${JSON.stringify(bodies)}, room ${roomType}`);
+    check(bodies.dynamic > 0 && !bodies.static && roomType === 'kinematic', `${file}: bodies ${JSON.stringify(bodies)}, room ${roomType}`);
     check(tracks.includes('Room.position'), `${file}: no room track`);
   }
 }

@@ -3,7 +3,8 @@
 // Reads experience_live.glb as the exporter writes it (quake_addon/gltf/experience.py):
 //  * furniture: top-level nodes with OMI_physics_body.motion.type "dynamic" and `mass`; the node origin is the
 //    centre of mass; its collider parts are child nodes with OMI_physics_body.collider.shape (box or convex);
-//  * the room: one node with motion.type "kinematic" whose translation channel is the ground displacement;
+//  * the room: one node with motion.type "kinematic" whose translation channel is the ground displacement, and
+//    fixed furniture: kinematic nodes moved by their own translation channels (rest + the same displacement);
 //  * extras quake_friction / quake_restitution: material values.  A contact's friction is the geometric mean of
 //    its two bodies' values (docs/scene_model.md): each collider gets sqrt(mu) with Rapier's Multiply rule, so a
 //    pair gets sqrt(mu_a * mu_b) exactly; restitution is the product (Bullet's rule), Multiply again.
@@ -56,8 +57,8 @@ function rotationOf(r) {
   return { x, y, z, w };
 }
 
-// The room's translation track (times, VEC3 values) from the first animation that moves the room node.
-function roomTrack(gltf, roomIndex) {
+// A node's translation track (times, VEC3 values) from the first animation that moves it; null without one.
+function translationTrack(gltf, roomIndex) {
   for (const anim of gltf.json.animations || []) {
     for (const ch of anim.channels) {
       if (ch.target.node === roomIndex && ch.target.path === 'translation') {
@@ -84,6 +85,7 @@ export function createLiveWorld(RAPIER, gltf, { stepS = STEP_S, solverIterations
   world.numSolverIterations = solverIterations;
   const nodes = gltf.json.nodes;
   const bodies = [];
+  const driven = [];
   let room = null, roomIndex = -1;
   nodes.forEach((node, i) => {
     const motion = node.extensions?.OMI_physics_body?.motion;
@@ -102,21 +104,23 @@ export function createLiveWorld(RAPIER, gltf, { stepS = STEP_S, solverIterations
       const mass = motion.mass ?? volume * 500;
       for (const c of colliders) c.setDensity(mass / volume);
       bodies.push({ node: i, name: node.name, body, mass });
-    } else if (motion.type === 'kinematic' && extras.quake_room) {
-      room = body; roomIndex = i;
+    } else if (motion.type === 'kinematic') {
+      const track = translationTrack(gltf, i);
+      if (track) driven.push({ body, track });              // fixed furniture moves with the building
+      if (extras.quake_room) { room = body; roomIndex = i; }
     }
   });
-  const track = room ? roomTrack(gltf, roomIndex) : null;
+  const track = room ? translationTrack(gltf, roomIndex) : null;
   const sim = {
-    world, bodies, room, roomIndex, track, time: 0, steps: 0, stepS,
+    world, bodies, room, roomIndex, track, driven, time: 0, steps: 0, stepS,
     roomOffset(t) {
       return track ? sampleVec3(track.times, track.values, t) : [0, 0, 0];
     },
     step() {
       sim.time += stepS;
-      if (room && track) {
-        const d = sim.roomOffset(sim.time);
-        room.setNextKinematicTranslation({ x: d[0], y: d[1], z: d[2] });
+      for (const k of driven) {
+        const d = sampleVec3(k.track.times, k.track.values, sim.time);
+        k.body.setNextKinematicTranslation({ x: d[0], y: d[1], z: d[2] });
       }
       world.step();
       sim.steps += 1;

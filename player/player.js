@@ -18,7 +18,7 @@ const PHYSICS_BUDGET_MS = 50;   // per frame: a slow renderer lets the physics l
 const state = window.quakePlayer = {
   mode, ready: false, playing: false, finished: false, frames: 0, duration: 0, animTime: 0, audioTime: null,
   clock: null, syncMaxS: 0, simLagMaxS: 0, steps: 0, stepMs: { n: 0, mean: 0, max: 0 }, errors: [],
-  fps: 60, frameTimes: [],
+  fps: 60, frameTimes: [], audioSource: null, audioDuration: null,
 };
 const $ = (id) => document.getElementById(id);
 function fail(message) {
@@ -153,9 +153,13 @@ async function load() {
     let buffer;
     try {
       buffer = await ctx.decodeAudioData(await fetchBytes(base + audioUri));
+      state.audioSource = audioUri;
     } catch (err) {
+      fail(`audio: ${audioUri} did not decode (${err.message}); playing audio.wav`);
       buffer = await ctx.decodeAudioData(await fetchBytes(base + 'audio.wav'));
+      state.audioSource = 'audio.wav';
     }
+    state.audioDuration = buffer.duration;
     const src = ctx.createBufferSource();
     src.buffer = buffer;
     src.connect(ctx.destination);

@@ -33,7 +33,8 @@ if (!sim.room) {
 }
 const seconds = Number(arg('--seconds', animationDuration(gltf)));
 const every = Math.max(1, Math.round(1 / (Number(arg('--rate', 60)) * STEP_S)));
-const out = { file, step_s: STEP_S, sample_every_steps: every, names: sim.bodies.map((b) => b.name), times: [],
+const out = { file, step_s: STEP_S, sample_every_steps: every, names: sim.bodies.map((b) => b.name),
+              ids: sim.bodies.map((b) => gltf.json.nodes[b.node].extras?.quake_id ?? b.name), times: [],
               translations: [], rotations: [], room_translations: [], step_ms: [] };
 const record = () => {
   const poses = sim.poses();

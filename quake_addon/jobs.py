@@ -100,8 +100,10 @@ class Job:
     def __post_init__(self):
         self._queue: queue.Queue = queue.Queue()
         try:
+            group = ({"creationflags": subprocess.CREATE_NEW_PROCESS_GROUP} if os.name == "nt"
+                     else {"start_new_session": True})
             self._proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                          cwd=self.cwd, env=self.env, start_new_session=True, bufsize=1)
+                                          cwd=self.cwd, env=self.env, bufsize=1, **group)
         except OSError as exc:
             raise QuakeError(f"cannot start {self.argv[0]}: {exc.strerror or exc}") from None
         for stream, name in ((self._proc.stdout, "out"), (self._proc.stderr, "err")):
@@ -145,8 +147,11 @@ class Job:
         if self.returncode is None:
             self.cancelled = True
             try:
-                os.killpg(self._proc.pid, signal.SIGTERM)
-            except ProcessLookupError:
+                if os.name == "nt":
+                    self._proc.terminate()
+                else:
+                    os.killpg(self._proc.pid, signal.SIGTERM)
+            except (ProcessLookupError, OSError):
                 pass
 
     def wait(self, timeout_s: float | None = None) -> int:

@@ -82,9 +82,17 @@ class FakeLayout:
         if not hasattr(getattr(bpy.ops, mod), name):
             raise AttributeError(f"no operator {idname}")
         self.log.append(("operator", idname))
+        rna = getattr(getattr(bpy.ops, mod), name).get_rna_type()
 
         class Props:
-            pass
+            """The button's operator properties: setting one it does not have (or a bad enum value) fails."""
+
+            def __setattr__(self, key, value):
+                prop = rna.properties.get(key)
+                if prop is None:
+                    raise AttributeError(f"{idname} has no property {key!r}")
+                if prop.type == "ENUM" and value not in prop.enum_items.keys():
+                    raise ValueError(f"{idname}.{key}: {value!r} is not one of {list(prop.enum_items.keys())}")
         return Props()
 
     def label(self, **kw):
@@ -139,7 +147,9 @@ def main(cfg: dict) -> dict:
     s.target_class, s.motion_path, s.duration_s = "6-", cfg["motion"], 5.0
     res["motion"] = call(bpy.ops.quake.make_motion)
     s.scene_path = cfg["scene"]
+    res["import"] = call(bpy.ops.quake.import_scene_model, filepath=cfg["scene"] + "/scene.json")
     res["load"] = call(bpy.ops.quake.load_scene_model)
+    res["export_model_glb"] = call(bpy.ops.quake.export_gltf, filepath=cfg["motion"] + ".glb")
     res["objects"] = sorted(o["quake_id"] for o in bpy.data.objects if o.get("quake_role") == "object")
 
     def select(*ids):
@@ -182,6 +192,7 @@ def main(cfg: dict) -> dict:
             res["frame"] = sc.frame_current
             res["impact_frame"] = sc.quake.impacts[0].frame
         res["export"] = call(bpy.ops.quake.export_gltf, filepath=cfg["glb"])
+        res["mixdown"] = call(bpy.ops.quake.mixdown, filepath=cfg["glb"] + ".wav")
         res["draw_experience"] = draw_panels(panels_mod.PANELS)
     # one-line errors
     s = bpy.context.scene.quake

@@ -38,9 +38,12 @@ def test_every_panel_and_operator_in_blender(tmp_path):
                                  "QUAKE_PT_experience", "QUAKE_PT_render"}
     assert res["draw_loaded"]["QUAKE_PT_scene_model"] > res["draw_empty"]["QUAKE_PT_scene_model"]
     assert res["draw_experience"]["QUAKE_PT_experience"] > res["draw_empty"]["QUAKE_PT_experience"]  # impact list
-    for op in ("intensity", "motion", "load", "merge", "split", "fixed", "ghost", "write_back", "build", "jump",
-               "export"):
+    for op in ("intensity", "motion", "import", "load", "export_model_glb", "merge", "split", "fixed", "ghost",
+               "write_back", "build", "jump", "export", "mixdown"):
         assert res[op] == ["FINISHED"], (op, res[op])
+    import soundfile
+    mix = soundfile.info(str(tmp_path / "export.glb.wav"))
+    assert mix.samplerate == 48000 and mix.duration > 3.0
     assert res["last_class"] == "5+" and (tmp_path / "motion.npz").is_file()
     assert res["poll_merge_one"] is False                       # merge needs two objects
     assert res["objects_after"] == ["cabinet_a", "cabinet_b", "counter", "low_box", "ornament", "stack_0", "stack_1"]
@@ -104,7 +107,8 @@ def test_extension_zip_works_in_a_stock_blender(tmp_path):
     res = json.loads(lines[-1][len("RESULT "):])
     assert "crash" not in res, res.get("crash")
     assert res["module"] == "bl_ext.user_default.quake_addon"
-    for op in ("intensity", "motion", "load", "merge", "split", "fixed", "ghost", "write_back"):
+    for op in ("intensity", "motion", "import", "load", "export_model_glb", "merge", "split", "fixed", "ghost",
+               "write_back"):
         assert res[op] == ["FINISHED"], (op, res[op])
     # what the blocker refused is optional (the pipeline's open3d, trimesh's extras, scipy's Cython probe)
     assert set(res["blocked"]) <= {"open3d", "lxml", "networkx", "cython", "Cython", "rtree", "shapely"}, res["blocked"]

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, validator_dir
-from quake_addon.gltf.animation import (add_recorded_animation, add_translation_channel, animation_bytes,
-                                        needed_keys, reduce_keys)
+from quake_addon.gltf.animation import add_recorded_animation, add_translation_channel, needed_keys, reduce_keys
 from quake_addon.gltf.experience import (add_area_light_standins, add_audio_emitter, area_light_intensity_cd,
                                          baked_variant, gather_room, live_variant, loader_safe_names,
                                          viewer_extras_gltf)
@@ -135,7 +134,8 @@ def _experience_doc():
         {"name": "Room.shell"},
         {"name": "box_a", "children": [4], "extensions": {"OMI_physics_body": {"motion": {"type": "dynamic", "mass": 5.0}}},
          "extras": {"quake_id": "box_a", "quake_friction": 0.5, "quake_restitution": 0.1}},
-        {"name": "box_b", "children": [5], "extensions": {"OMI_physics_body": {"motion": {"type": "static"}}}},
+        {"name": "box_b", "children": [5], "translation": [1.0, 0.25, -2.0],
+         "extensions": {"OMI_physics_body": {"motion": {"type": "static"}}}},
         {"name": "box_a.part.000", "extensions": {"OMI_physics_body": {"collider": {"shape": 0}}}},
         {"name": "box_b.part.000", "extensions": {"OMI_physics_body": {"collider": {"shape": 0}}}},
         {"name": "Room.collider.000", "extensions": {"OMI_physics_body": {"collider": {"shape": 1}}}},
@@ -170,14 +170,20 @@ def test_baked_and_live_variants(tmp_path):
     assert live["nodes"][2]["extensions"]["OMI_physics_body"]["motion"] == {"type": "dynamic", "mass": 5.0}
     assert live["nodes"][room]["extensions"]["OMI_physics_body"]["motion"] == {"type": "kinematic"}
     targets = {(c["target"]["node"], c["target"]["path"]) for c in live["animations"][0]["channels"]}
-    assert targets == {(0, "translation"), (room, "translation")}            # no furniture channel
+    assert targets == {(0, "translation"), (room, "translation"), (3, "translation")}   # no loose furniture
+    # the fixed box is bolted to the building: kinematic, at its rest place plus the ground's displacement
+    assert live["nodes"][3]["extensions"]["OMI_physics_body"]["motion"] == {"type": "kinematic"}
+    fixed = next(c for c in live["animations"][0]["channels"] if c["target"]["node"] == 3)
+    fs = live["animations"][0]["samplers"][fixed["sampler"]]
+    fixed_track, fixed_keys = read_accessor(live, live_bin, fs["output"]), read_accessor(live, live_bin, fs["input"])
+    assert fixed_track[0] == pytest.approx([1.0, 0.25, -2.0])
+    assert np.interp(t, fixed_keys, fixed_track[:, 0]) - 1.0 == pytest.approx(disp[:, 0], abs=1e-6)
     ch = next(c for c in live["animations"][0]["channels"] if c["target"]["node"] == room)
     s = live["animations"][0]["samplers"][ch["sampler"]]
     track = read_accessor(live, live_bin, s["output"])
     keys = read_accessor(live, live_bin, s["input"])
     interp = np.interp(t, keys, track[:, 0])
     assert np.abs(interp - disp[:, 0]).max() < 1e-7                          # the ground motion, lossless
-    assert animation_bytes(live) < animation_bytes(baked) + 4096 and len(live_bin) < len(binary) + len(track) * 16
     audio = live["extensions"]["KHR_audio_emitter"]
     assert audio["emitters"][0]["type"] == "global" and audio["audio"][0]["uri"] == "audio.mp3"
     assert live["scenes"][0]["extensions"]["KHR_audio_emitter"]["emitters"] == [0]

@@ -57,8 +57,9 @@ def test_threejs_loader_reads_lights_tracks_physics_and_audio(experience):
     # the area panel is a spot light now (it was an empty node), the point light stays a point light
     assert baked["spot"] == 1 and baked["point"] == 1
     assert baked["bodies"] == {"kinematic": 7, "static": 2} and baked["room"] == "static"   # + the fixed counter
-    assert live["bodies"] == {"dynamic": 7, "static": 1, "kinematic": 1} and live["room"] == "kinematic"
-    assert live["tracks"] == 2 and baked["tracks"] > 5                # live: room + camera only
+    # live: the room and the fixed counter (bolted to the building) move with the ground
+    assert live["bodies"] == {"dynamic": 7, "kinematic": 2} and live["room"] == "kinematic"
+    assert live["tracks"] == 3 and baked["tracks"] > 5                # live: room, counter, camera
     assert baked["duration_s"] == pytest.approx(live["duration_s"], abs=0.02)
 
 
@@ -108,7 +109,7 @@ def test_player_plays_baked_and_live_in_chromium(experience):
                 page.wait_for_function("window.quakePlayer.ready || window.quakePlayer.errors.length > 0",
                                        timeout=90000)
                 page.wait_for_function("window.quakePlayer.frames > 2", timeout=30000)
-                std, colours = _screenshot_stats(page.screenshot())
+                std, colours = _screenshot_stats(page.locator("canvas").screenshot())   # the 3-D view only
                 assert std > 10 and colours > 50, f"{mode}: first frame looks blank (std {std:.1f}, {colours} colours)"
                 page.click("#play")
                 t0 = time.time()
@@ -117,7 +118,9 @@ def test_player_plays_baked_and_live_in_chromium(experience):
                 state = page.evaluate("window.quakePlayer")
                 wall = time.time() - t0
                 assert state["errors"] == [], state["errors"]
-                assert state["clock"] == "audio"
+                assert state["clock"] == "audio" and state["audioSource"] == "audio.mp3"
+                # the sound the glTF names is the experience's length (the picture is slaved to its clock)
+                assert abs(state["audioDuration"] - state["duration"]) < 0.1, (state["audioDuration"], state["duration"])
                 # picture follows the sound: within one frame over 10 s, and in real time
                 assert state["syncMaxS"] < 1.0 / state["fps"], state["syncMaxS"]
                 assert state["animTime"] >= 10 and wall < 16, (state["animTime"], wall)

@@ -157,7 +157,7 @@ def write_impacts(path: Path, impacts, object_ids: list[str]) -> Path:
     return write_json_atomic(path, {"format": "quake-impacts", "version": 1, "impacts": rows})
 
 
-def add_sound_strip(scene, audio_path) -> None:
+def add_sound_strip(scene, audio_path, relative_to=None) -> None:
     """The mixed audio as a sequencer strip from frame 1 (the viewport and experience.blend play it in sync)."""
     import bpy  # noqa: F401
     se = scene.sequence_editor or scene.sequence_editor_create()
@@ -165,6 +165,8 @@ def add_sound_strip(scene, audio_path) -> None:
         se.strips.remove(strip)
     strip = se.strips.new_sound("Quake mix", str(audio_path), 1, scene.frame_start)
     strip.show_waveform = False
+    if relative_to is not None:      # "//audio.wav": the experience folder can be moved or copied whole
+        strip.sound.filepath = "//" + Path(audio_path).resolve().relative_to(Path(relative_to).resolve()).as_posix()
     scene.sync_mode = "AUDIO_SYNC"
 
 
@@ -403,7 +405,7 @@ def _build(scene_folder: Path, records: list[str], out_dir: Path, opt: Experienc
     frames = np.arange(1, n_frames + 1)
     cam = apply_viewer(scene, pose, offsets, frames)
     rnd.configure_scene(scene, rnd.PRESETS["final"], stereo=True, layout="side_by_side")
-    add_sound_strip(scene, audio_path)
+    add_sound_strip(scene, audio_path, relative_to=out_dir)
     scene.frame_set(1)
     save_blend(out_dir / "experience.blend")
     ids = [str(x) for x in traj["object_ids"]]

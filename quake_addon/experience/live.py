@@ -72,7 +72,7 @@ def compare_with_bake(trajectories: dict, live: dict) -> dict:
     """
     ids = [str(x) for x in trajectories["object_ids"]]
     dyn = [o for o in range(len(ids)) if bool(trajectories["dynamic"][o])]
-    names = list(live["names"])
+    names = list(live.get("ids") or live["names"])      # scene-model ids (node names are sanitised)
     # the live room moves with the ground: judge the bodies in the room's frame, as the bake ran
     room = np.asarray(live.get("room_translations", np.zeros((len(live["times"]), 3))), np.float64)
     pos_l, quat_l = gltf_to_scene(np.asarray(live["translations"], np.float64) - room[:, None, :], live["rotations"])

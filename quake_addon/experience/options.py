@@ -133,9 +133,12 @@ class ExperienceOptions:
                 "--azimuth", f"{self.azimuth_deg:g}", "--fps", str(self.fps), "--substeps", str(self.substeps),
                 "--iterations", str(self.iterations), "--settle", f"{self.settle_s:g}",
                 "--stability", f"{self.stability_s:g}", "--lead-in", f"{self.lead_in_s:g}",
-                "--posture", self.posture, "--rule", self.rule, "--sounds", str(self.sounds_dir),
+                "--posture", self.posture, "--rule", self.rule,
                 "--seed", str(self.seed), "--render", self.render, "--layout", self.layout,
                 "--kiknet-sensor", self.kiknet_sensor]
+        if Path(self.sounds_dir).resolve() != DEFAULT_SOUNDS.resolve():
+            # the default is the pipeline's own (its samples/sounds): an installed add-on has no such folder
+            argv += ["--sounds", str(self.sounds_dir)]
         if self.intensity is not None:
             argv += ["--intensity", str(self.intensity)]
         if self.window_s:

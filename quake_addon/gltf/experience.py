@@ -32,7 +32,8 @@ animation and the OMI physics extensions), in this order:
    * ``experience_live.glb``: furniture ``dynamic`` with its mass and
      shapes and no animation; the room (colliders, shell, lights, viewer)
      one ``kinematic`` body whose animation is the ground displacement of
-     the quake, so an engine that simulates OMI physics replays the
+     the quake, fixed furniture kinematic bodies moved the same way
+     (bolted to the building), so an engine that simulates OMI physics replays the
      earthquake itself (gravity -Y 9.81 m/s^2, the room now moving in the
      world instead of being an accelerated frame).
 """
@@ -139,9 +140,15 @@ def loader_safe_names(doc: dict) -> dict[str, str]:
             item["name"] = new
             if key == "nodes":
                 mapping[old] = new
+    seen = set()
     for light in doc.get("extensions", {}).get(LIGHTS, {}).get("lights", []):
         if "name" in light:
-            light["name"] = safe_name(light["name"])
+            new = base = safe_name(light["name"])
+            k = 1
+            while new in seen:
+                new, k = f"{base}_{k}", k + 1
+            seen.add(new)
+            light["name"] = new
     return mapping
 
 
@@ -241,14 +248,25 @@ def live_variant(doc: dict, binary: bytes, room: int, times, room_displacement) 
     out["nodes"][room]["extensions"][OMI_BODY]["motion"] = {"type": "kinematic"}
     # lossless: an engine differentiates the track twice (velocity, acceleration), so dropped keys would show
     out, binary = add_translation_channel(out, binary, room, times, room_displacement, tolerance_m=0.0)
+    # fixed furniture (bolted, built in) is fastened to the building: kinematic too, moving with the ground
+    disp = np.asarray(room_displacement, float)
+    for i in body_nodes(out, "static"):
+        if i == room:
+            continue
+        node = out["nodes"][i]
+        node["extensions"][OMI_BODY]["motion"] = {"type": "kinematic"}
+        node.setdefault("extras", {})["quake_fixed"] = True
+        x, y, z = node.get("translation", [0.0, 0.0, 0.0])
+        rest_scene = np.array([x, -z, y])                           # glTF -> scene axes
+        out, binary = add_translation_channel(out, binary, i, times, rest_scene[None] + disp, tolerance_m=0.0)
     out["animations"] = [a for a in out.get("animations", []) if a["channels"]]
     _prune_unused(out)
     binary = compact_binary(out, binary)
     q = out.setdefault("extras", {}).setdefault("quake", {})
     q["physics"] = ("live: furniture bodies are dynamic (mass, shapes, extras quake_friction / quake_restitution: "
                     "a contact's friction is the geometric mean of its two bodies' values, its restitution the "
-                    "product); the room is a kinematic body animated with the ground displacement; gravity -Y "
-                    "9.81 m/s^2")
+                    "product); the room and the fixed furniture are kinematic bodies animated with the ground "
+                    "displacement; gravity -Y 9.81 m/s^2")
     q["note"] = "animation time 0 = experience start; the room moves with the ground, simulate the furniture"
     return out, binary
 

@@ -31,6 +31,8 @@ def one_line_error(exc: BaseException) -> str:
                 "add-on's preferences for the long stages")
     if isinstance(exc, OSError):
         return f"{exc.filename or 'file'}: {exc.strerror or exc}"
+    if isinstance(exc, RuntimeError) and str(exc).startswith("Error: "):
+        return str(exc)[len("Error: "):].strip()      # an operator we called reported it already
     return f"internal error: {exc.__class__.__name__}: {exc}"
 
 
@@ -62,7 +64,15 @@ def _need(path: str, what: str) -> str:
 
 
 def _record_paths(settings) -> list[str]:
-    return [_need(settings.record_path, "earthquake record")]
+    """The record's files: the first, and the other components' when given (PEER AT2: one file each)."""
+    first = _need(settings.record_path, "earthquake record")
+    return [first] + [_abspath(p) for p in (settings.record_path_2, settings.record_path_3) if _abspath(p)]
+
+
+def _load_record(settings):
+    from ..seismic.readers import load_record
+    from .props import record_format
+    return load_record(_record_paths(settings), fmt=record_format(settings), kiknet_sensor=settings.kiknet_sensor)
 
 
 def _scene_folder(context) -> str:
@@ -109,10 +119,9 @@ class QUAKE_OT_record_intensity(QuakeOperator, bpy.types.Operator):
 
     def run(self, context):
         from ..seismic.jma_intensity import compute_intensity
-        from ..seismic.readers import load_record
 
         settings = context.scene.quake
-        rec = load_record(_record_paths(settings))
+        rec = _load_record(settings)
         res = compute_intensity(rec)
         settings.last_intensity = res.intensity
         settings.last_class = res.jma_class
@@ -127,6 +136,7 @@ class QUAKE_OT_record_intensity(QuakeOperator, bpy.types.Operator):
             else:
                 img.filepath = str(png)
                 img.reload()
+            img.preview_ensure()             # the panel shows the preview; images.load makes none
             settings.plot_image = img.name
         except ImportError:
             settings.plot_image = ""
@@ -141,10 +151,11 @@ class QUAKE_OT_make_motion(QuakeOperator, bpy.types.Operator):
 
     def run(self, context):
         from ..seismic.motion import MotionParameters, make_motion, save_motion
-        from ..seismic.readers import load_record
 
         settings = context.scene.quake
-        rec = load_record(_record_paths(settings))
+        if settings.motion_path.startswith("//") and not bpy.data.filepath:
+            raise QuakeError("save the .blend first, or choose an absolute motion path (// is relative to the file)")
+        rec = _load_record(settings)
         window = {"window_s": settings.window_s} if settings.window_s else {}    # 0: MotionParameters' default
         params = MotionParameters(intensity=settings.target_class, rate_hz=settings.rate_hz,
                                   azimuth_deg=settings.azimuth_deg, **window)
@@ -206,9 +217,12 @@ class QUAKE_OT_write_back_scene_model(QuakeOperator, bpy.types.Operator):
 
 
 class _TouchUp(QuakeOperator):
-    """Write the Blender edits back, apply one scene-model edit, save, rebuild the scene."""
+    """Write the Blender edits back, apply one scene-model edit, save, rebuild the scene.
 
-    bl_options = {"REGISTER", "UNDO"}
+    No UNDO flag: the edit is saved to scene.json at once, which Ctrl+Z could not take back.
+    """
+
+    bl_options = {"REGISTER"}
     min_objects = 1
 
     @classmethod
@@ -428,6 +442,9 @@ class QUAKE_OT_retexture_object(QuakeOperator, bpy.types.Operator):
         f = np.empty(len(me.loop_triangles) * 3, np.int64)
         me.loop_triangles.foreach_get("vertices", f)
         ident = str(ob["quake_id"])          # the scene is rebuilt when the job ends: keep the id, not the object
+        from ..blender.scene_build import write_back
+        from ..scene_model import load_scene_model
+        write_back(load_scene_model(folder), folder, save=True)      # the reload after the job keeps the edits
         path = write_mesh(folder, f"objects/{ident}-edited.ply", v, f.reshape(-1, 3))
         mode = "INVOKE_DEFAULT" if context.window is not None else "EXEC_DEFAULT"
         bpy.ops.quake.run_stage(mode, stage="retexture",
@@ -466,7 +483,7 @@ def _pipeline_prefix(context) -> list[str]:
 
 
 class QUAKE_OT_run_stage(bpy.types.Operator):
-    """Run a pipeline stage in the background (progress in the status bar, Esc or Cancel stops it)"""
+    """Run a pipeline stage in the background (progress in the status bar, Cancel in the Quake tab stops it)"""
 
     bl_idname = "quake.run_stage"
     bl_label = "Run Stage"
@@ -549,7 +566,7 @@ class QUAKE_OT_run_stage(bpy.types.Operator):
 
     def modal(self, context, event):
         s = context.scene.quake
-        if event.type == "ESC" or s.job_cancel:
+        if s.job_cancel:                 # the Cancel button (Esc belongs to the other tools in the viewport)
             self._job.cancel()
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
@@ -557,7 +574,7 @@ class QUAKE_OT_run_stage(bpy.types.Operator):
         s.job_progress, s.job_status = self._job.fraction, self._job.status
         context.window_manager.progress_update(int(1000 * self._job.fraction))
         if context.workspace is not None:
-            context.workspace.status_text_set(f"Quake {self.stage}: {self._job.status}  (Esc cancels)")
+            context.workspace.status_text_set(f"Quake {self.stage}: {self._job.status}  (Cancel in the Quake tab)")
         for area in context.screen.areas if context.screen else []:
             if area.type == "VIEW_3D":
                 area.tag_redraw()

@@ -93,6 +93,12 @@ class QUAKE_PT_earthquake(_Panel, bpy.types.Panel):
     def draw(self, context):
         layout, s = self.layout, context.scene.quake
         layout.prop(s, "record_path")
+        col = layout.column(align=True)
+        col.prop(s, "record_path_2")
+        col.prop(s, "record_path_3")
+        row = layout.row(align=True)
+        row.prop(s, "record_format", text="")
+        row.prop(s, "kiknet_sensor", text="")
         layout.operator(ops.QUAKE_OT_record_intensity.bl_idname, icon="GRAPH")
         if s.last_class:
             layout.label(text=f"Intensity {s.last_intensity:.1f} (class {s.last_class})"
@@ -134,6 +140,7 @@ class QUAKE_PT_experience(_Panel, bpy.types.Panel):
         row = layout.row(align=True)
         row.prop(s, "fps")
         row.prop(s, "seed")
+        layout.prop(s, "sounds_path")
         layout.operator(ops.QUAKE_OT_run_stage.bl_idname, text="Build Experience", icon="PHYSICS").stage = "build"
         _job_box(layout, s, ("build",))
         layout.operator(ops.QUAKE_OT_load_experience.bl_idname, icon="SCENE_DATA")

@@ -61,6 +61,15 @@ class QUAKE_PG_settings(bpy.types.PropertyGroup):
     # earthquake
     record_path: StringProperty(name="Record", subtype="FILE_PATH",
                                 description="Earthquake record: K-NET/KiK-net file or stem, JMA CSV, PEER AT2, CSV")
+    record_path_2: StringProperty(name="Component 2", subtype="FILE_PATH",
+                                  description="A second component file (PEER AT2 records come one file per component)")
+    record_path_3: StringProperty(name="Component 3", subtype="FILE_PATH", description="A third component file")
+    record_format: EnumProperty(name="Format", default="auto", description="How to read the record",
+                                items=[("auto", "Detect", "detect the format"), ("knet", "K-NET", ""),
+                                       ("kiknet", "KiK-net", ""), ("jma-csv", "JMA CSV", ""),
+                                       ("peer-at2", "PEER AT2", ""), ("csv", "CSV", "time,NS,EW,UD")])
+    kiknet_sensor: EnumProperty(name="Sensor", default="surface", description="KiK-net sensor when both are there",
+                                items=[("surface", "Surface", ""), ("borehole", "Borehole", "")])
     target_class: EnumProperty(name="Target", items=INTENSITY_ITEMS, default="4",
                                description="JMA intensity class to scale the record to")
     window_s: FloatProperty(name="Window", default=0.0, min=0.0, unit="TIME_ABSOLUTE",
@@ -92,16 +101,17 @@ class QUAKE_PG_settings(bpy.types.PropertyGroup):
                                              ("thesis", "Thesis", "thesis Algorithm 2")])
     fps: IntProperty(name="FPS", default=60, min=24, max=240)
     seed: IntProperty(name="Seed", default=0, min=0)
+    sounds_path: StringProperty(name="Sounds", subtype="DIR_PATH", default="",
+                                description="Collision sound sources (empty: the pipeline's bundled ones)")
     render: EnumProperty(name="Render", items=[("preview", "Preview", "Workbench 480x540 per eye, 15 fps"),
                                                ("final", "Final", "EEVEE 960x1080 per eye, 75 fps")])
     frame_start: IntProperty(name="From", default=1, min=1)
     frame_end: IntProperty(name="To", default=0, min=0, description="0: to the end")
-    gltf_path: StringProperty(name="glTF", subtype="FILE_PATH", default="//experience.glb")
     # background job
     job_stage: StringProperty(name="Stage")
     job_status: StringProperty(name="Status")
     job_progress: FloatProperty(name="Progress", subtype="FACTOR", min=0.0, max=1.0)
-    job_running: BoolProperty(name="Running")
+    job_running: BoolProperty(name="Running", description="Reset when a file is loaded (no job survives it)")
     job_cancel: BoolProperty(name="Cancel requested")
     # the experience's impacts
     impacts: CollectionProperty(type=QUAKE_PG_impact)
@@ -111,23 +121,42 @@ class QUAKE_PG_settings(bpy.types.PropertyGroup):
 def experience_options(settings, *, render: str = "none"):
     """The scene settings as ExperienceOptions (validated)."""
     from ..experience.options import ExperienceOptions
+    from ..experience.options import DEFAULT_SOUNDS
     frames = None
     if render != "none" and settings.frame_end:
         frames = (settings.frame_start, settings.frame_end)
+    sounds = bpy.path.abspath(settings.sounds_path).strip() if settings.sounds_path else str(DEFAULT_SOUNDS)
     return ExperienceOptions(intensity=settings.target_class, duration_s=settings.duration_s,
                              window_s=settings.window_s or None, azimuth_deg=settings.azimuth_deg,
                              fps=settings.fps, posture=settings.posture, rule=settings.rule, seed=settings.seed,
-                             render=render, frames=frames).validate()
+                             sounds_dir=sounds, record_format=record_format(settings),
+                             kiknet_sensor=settings.kiknet_sensor, render=render, frames=frames).validate()
+
+
+def record_format(settings) -> str | None:
+    return None if settings.record_format == "auto" else settings.record_format
 
 
 CLASSES = (QUAKE_AP_preferences, QUAKE_PG_impact, QUAKE_PG_object, QUAKE_PG_settings)
 
 
+@bpy.app.handlers.persistent
+def reset_jobs(*_args):
+    """A job is a child process of the session that started it: none survives loading a file."""
+    for scene in bpy.data.scenes:
+        if hasattr(scene, "quake"):
+            scene.quake.job_running = False
+            scene.quake.job_cancel = False
+
+
 def register_properties():
     bpy.types.Scene.quake = PointerProperty(type=QUAKE_PG_settings)
     bpy.types.Object.quake = PointerProperty(type=QUAKE_PG_object)
+    bpy.app.handlers.load_post.append(reset_jobs)
 
 
 def unregister_properties():
+    if reset_jobs in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(reset_jobs)
     del bpy.types.Object.quake
     del bpy.types.Scene.quake
