@@ -110,12 +110,8 @@ export function createLiveWorld(RAPIER, gltf, { stepS = STEP_S, solverIterations
       if (extras.quake_room) { room = body; roomIndex = i; }
     }
   });
-  const track = room ? translationTrack(gltf, roomIndex) : null;
   const sim = {
-    world, bodies, room, roomIndex, track, driven, time: 0, steps: 0, stepS,
-    roomOffset(t) {
-      return track ? sampleVec3(track.times, track.values, t) : [0, 0, 0];
-    },
+    world, bodies, room, roomIndex, driven, time: 0, steps: 0, stepS,
     step() {
       sim.time += stepS;
       for (const k of driven) {

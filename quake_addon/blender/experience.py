@@ -60,7 +60,7 @@ from ..atomic import json_safe
 from ..errors import QuakeError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-from ..experience.options import DEFAULT_SOUNDS, POSTURES, RENDERS, RULES, ExperienceOptions  # noqa: E402,F401
+from ..experience.options import DEFAULT_SOUNDS, ExperienceOptions  # noqa: E402
 FILES = {"motion": "motion.npz", "audio": "audio.wav", "audio_mp3": "audio.mp3", "impacts": "impacts.json",
          "preview": "preview.mp4",
          "library": "sound_library", "glb": "experience.glb", "glb_live": "experience_live.glb"}
@@ -159,7 +159,6 @@ def write_impacts(path: Path, impacts, object_ids: list[str]) -> Path:
 
 def add_sound_strip(scene, audio_path, relative_to=None) -> None:
     """The mixed audio as a sequencer strip from frame 1 (the viewport and experience.blend play it in sync)."""
-    import bpy  # noqa: F401
     se = scene.sequence_editor or scene.sequence_editor_create()
     for strip in [st for st in se.strips if st.type == "SOUND" and st.name.startswith("Quake mix")]:
         se.strips.remove(strip)

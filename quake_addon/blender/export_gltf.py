@@ -32,7 +32,7 @@ from ..gltf.animation import add_recorded_animation, needed_keys
 from ..gltf.experience import add_area_light_standins, baked_variant, gather_room, loader_safe_names
 from ..gltf.validator import validate_glb  # noqa: F401  (re-exported)
 from ..gltf.glb import read_glb, to_gltf_quat, to_gltf_vec, write_glb  # noqa: F401  (re-exported)
-from ..gltf.physics import OMI_BODY, OMI_SHAPE, ROOM_BODY_NAME, add_omi_physics  # noqa: F401
+from ..gltf.physics import OMI_BODY, OMI_SHAPE, add_omi_physics  # noqa: F401  (OMI_* re-exported)
 from ..scene_model.contact import material_friction
 
 

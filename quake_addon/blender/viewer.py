@@ -15,8 +15,7 @@ import math
 
 import numpy as np
 
-from ..experience.viewer import (CAMERA_NAME, CLIP_START_M, HFOV_DEG, INTEROCULAR_M, ViewerPose,
-                                 camera_quaternion, vertical_fov_deg)
+from ..experience.viewer import CAMERA_NAME, CLIP_START_M, HFOV_DEG, INTEROCULAR_M, ViewerPose, camera_quaternion
 
 
 def apply_viewer(scene, pose: ViewerPose, offsets=None, frames=None, *, hfov_deg: float = HFOV_DEG,
