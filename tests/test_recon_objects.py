@@ -258,6 +258,39 @@ def test_a_box_in_a_shelf_is_cut_from_the_board_it_hides():
     assert sum(1 for q in patches if q.points[:, 2].min() < 0.05) == 1
 
 
+def _high_shelf_with_box(step=0.01):
+    """A 0.9 x 0.4 m steel shelf whose top board (1.78-1.80 m) is above the scanner: seen from
+    below (its underside and front edge), never from above; a 0.35 x 0.3 x 0.2 m box stands on it,
+    its front face seen, its bottom edge joined to the board's front edge."""
+    parts = [_box((x, y, 0.0), (x + 0.03, y + 0.03, 1.8), step, faces=(1, 2, 3, 4))
+             for x in (0.35, 1.22) for y in (1.07, 1.44)]
+    parts.append(_plane("z", 1.78, 0.38, 1.22, 1.07, 1.47, step, (0, 0, -1)))          # the board's underside
+    parts.append(_plane("y", 1.07, 0.38, 1.22, 1.78, 1.80, step, (0, -1, 0)))          # and its front edge
+    parts.append(_plane("z", 1.00, 0.38, 1.22, 1.07, 1.47, step, (0, 0, 1)))           # a lower board, seen from above
+    parts.append(_plane("y", 1.07, 0.38, 1.22, 0.98, 1.00, step, (0, -1, 0)))
+    shelf = (np.vstack([q for q, _ in parts]), np.vstack([n for _, n in parts]))
+    box = _box((0.6, 1.07, 1.80), (0.95, 1.37, 2.0), step, faces=(1, 2, 3))             # front and sides
+    return shelf, box
+
+
+def test_a_box_on_a_board_seen_only_from_below_is_cut_from_it_and_rests_on_the_shelf():
+    (shelf, sn), (box, bn) = _high_shelf_with_box()
+    room, rn = _room_shell()
+    pts, nrm = np.vstack([room, shelf, box]), np.vstack([rn, sn, bn])
+    joined = extract_patches(pts, nrm, None, ROOM, HEIGHT, PatchParams(cut_above_undersides=False), scan="s0")
+    assert len(joined) == 1                                   # without the cut: one piece
+    patches = extract_patches(pts, nrm, None, ROOM, HEIGHT, scan="s0")
+    boxes = [q for q in patches if q.points[:, 2].min() > 1.8]
+    assert len(boxes) == 1 and len(patches) == 2              # the box on its own, the shelf one piece
+    lo, hi = boxes[0].points.min(axis=0), boxes[0].points.max(axis=0)
+    assert lo[2] == pytest.approx(1.83, abs=0.011) and hi[2] == pytest.approx(2.0, abs=0.011)
+    assert np.allclose(lo[:2], (0.6, 1.07), atol=0.011) and np.allclose(hi[:2], (0.95, 1.37), atol=0.011)
+    res = link_patches(patches, ROOM, HEIGHT)                 # the box stands on the board's edge
+    assert len(res.objects) == 2
+    shelf_obj, box_obj = sorted(res.objects, key=lambda o: -len(o.points))
+    assert box_obj.support == shelf_obj.id and box_obj.support_height == pytest.approx(1.8, abs=0.03)
+
+
 def test_a_cut_seen_from_one_spot_splits_the_joined_view_of_another():
     (shelf, sn), (box, bn) = _shelf_with_box()
     board = shelf[:, 2] <= 0.125

@@ -73,6 +73,13 @@ Beyond the thesis (``PatchParams.thesis()`` switches all of it off):
   shelf's posts, a chair's backrest on its back legs) stay joined.  The surfaces are kept with the
   patch holding most of their points (``Patch.surfaces``): stability reasoning (3.3.6) uses them
   as support surfaces.
+- **Boards seen only from below** (``cut_above_undersides``): a board above the scanner (the
+  upper boards of a shelf or bookshelf) shows its underside, never its top, so the box standing on
+  it would stay joined to it.  Downward-facing horizontal surfaces (the same test, normals within
+  ``surface_normal_cos`` of -z) cut in the same way, what stands on them starting
+  ``board_thickness_m`` (the thinnest board) plus ``rest_gap_m`` above the underside; they are no
+  support surfaces (their top is unknown): stability reasoning's edge support finds what stands on
+  them.
 - ``min_view_cos`` (0: off): inside points whose normal is more than arccos(min_view_cos) from
   their viewing ray are dropped (mixed-pixel veils that bridge neighbouring objects lie along the
   rays; real surfaces seen at grazing angles go with them).
@@ -83,7 +90,8 @@ Parameters (:class:`PatchParams`): ``edge_m`` = 0.25, ``iterations`` = 30, ``ste
 0.03, ``min_view_cos`` = 0.0, ``tolerance_m`` = 0.02, ``min_points`` = 100, ``separate_resting`` =
 True, ``surface_normal_cos`` = 0.94, ``surface_tolerance_m`` = 0.05, ``surface_max_dz_m`` = 0.02,
 ``surface_min_area_m2`` = 0.01, ``rest_gap_m`` = 0.03, ``rest_margin_m`` = 0.01, ``rest_rim_m`` = 0.03,
-``rest_pass_below_m`` = 0.04, ``rest_pass_depth_m`` = 0.15, ``rest_pass_xy_m`` = 0.02.
+``rest_pass_below_m`` = 0.04, ``rest_pass_depth_m`` = 0.15, ``rest_pass_xy_m`` = 0.02, ``cut_above_undersides``
+= True, ``board_thickness_m`` = 0.01.
 """
 from __future__ import annotations
 
@@ -91,7 +99,7 @@ import dataclasses
 import functools
 import heapq
 import time
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -102,7 +110,7 @@ from .pose_invariant_similarity import downsample
 
 __all__ = ["PatchParams", "Surface", "Patch", "ScanView", "subdivide_mesh", "room_mesh", "deform_room_mesh",
            "interior_mask", "euclidean_clusters", "horizontal_surfaces", "extract_patches", "scan_patches",
-           "blind_edge"]
+           "blind_edge", "valleys"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,13 +143,15 @@ class PatchParams:
     rest_pass_below_m: float = 0.04
     rest_pass_depth_m: float = 0.15
     rest_pass_xy_m: float = 0.02
+    cut_above_undersides: bool = True
+    board_thickness_m: float = 0.01
     blind_margin_deg: float = 1.0
     range_tolerance: float = 2.0
     range_min_cos: float = 1.0
     range_max_m: float = 0.08
     range_normal_cos: float = 0.8
     range_coplanar: float = 1.0
-    valley_ratio: float = 0.15
+    valley_ratio: float = 0.2
     valley_bin_m: float = 0.01
     valley_width_m: float = 0.02
     valley_flank_m: float = 0.08
@@ -155,7 +165,7 @@ class PatchParams:
     def thesis(cls) -> "PatchParams":
         """The thesis' method: 15 cm from the whole boundary, no cut between resting objects, no
         grazing filter."""
-        return cls(wall_boundary_m=None, floor_boundary_m=None, separate_resting=False)
+        return cls(wall_boundary_m=None, floor_boundary_m=None, separate_resting=False, cut_above_undersides=False)
 
 
 @dataclasses.dataclass
@@ -242,6 +252,9 @@ class Patch:
     normals: np.ndarray                # (n, 3) float32, towards the scanner
     colours: np.ndarray | None         # (n, 3) uint8
     surfaces: list[Surface] = dataclasses.field(default_factory=list)
+    # boards above the scanner, seen from below: their underside's outline at the height where what
+    # stands on them starts (underside + ``board_thickness_m``); no support surfaces (their top is unseen)
+    unseen_tops: list[Surface] = dataclasses.field(default_factory=list)
     origin: np.ndarray | None = None   # the scanner (sensor origin) in the room frame
     blind: np.ndarray | None = None    # (n,) bool: at the lower edge of the scanner's field of view
     view: ScanView | None = None       # what the scan saw (shared by the scan's patches)
@@ -568,16 +581,18 @@ def angular_step(points, origin, sample: int = 5000) -> float:
     return float(2.0 * np.arcsin(np.clip(np.median(dist[:, -1]) / 2.0, 0.0, 1.0)))
 
 
-def horizontal_surfaces(points, normals, params: PatchParams = PatchParams()) -> tuple[list[Surface], list[np.ndarray]]:
-    """Upward-facing horizontal surfaces among ``points`` (desk tops, shelf boards, box lids).
+def horizontal_surfaces(points, normals, params: PatchParams = PatchParams(), *,
+                        facing: int = 1) -> tuple[list[Surface], list[np.ndarray]]:
+    """Upward-facing horizontal surfaces among ``points`` (desk tops, shelf boards, box lids), or
+    with ``facing`` = -1 downward-facing ones (the undersides of boards above the scanner).
 
-    Points whose normal is within ``surface_normal_cos`` of +z are clustered (``tolerance_m``);
+    Points whose normal is within ``surface_normal_cos`` of +z (-z) are clustered (``tolerance_m``);
     a cluster whose z spread (5th to 95th percentile) is at most ``surface_max_dz_m`` and whose
     occupied 2 cm cells cover at least ``surface_min_area_m2`` is a surface.  Returns the surfaces
     and, for each, the indices of its points.
     """
     pts = np.asarray(points, dtype=np.float64)
-    up = np.flatnonzero(np.asarray(normals, dtype=np.float64)[:, 2] >= params.surface_normal_cos)
+    up = np.flatnonzero(float(facing) * np.asarray(normals, dtype=np.float64)[:, 2] >= params.surface_normal_cos)
     if len(up) < 10:
         return [], []
     cell = 0.02
@@ -662,8 +677,10 @@ class _RestingCut:
     surface (:func:`_join_surfaces`) before the cut is made; ``surfaces`` / ``members`` are the
     joined ones from then on.  Later calls (on parts of the graph) apply the same cut."""
 
-    def __init__(self, points: np.ndarray, surfaces: list[Surface], members: list[np.ndarray], params: PatchParams):
+    def __init__(self, points: np.ndarray, surfaces: list[Surface], members: list[np.ndarray], params: PatchParams,
+                 undersides: Sequence[Surface] = ()):
         self.points, self.surfaces, self.members, self.params = points, surfaces, members, params
+        self.undersides = list(undersides)
         self.masks: list | None = None
 
     def _prepare(self, pairs: np.ndarray) -> None:
@@ -675,8 +692,11 @@ class _RestingCut:
         self.surfaces, self.members = _join_surfaces(self.points, self.surfaces, self.members, comp, self.params)
         z = self.points[:, 2]
         self.masks = []
-        for s in self.surfaces:
-            cut_z = s.height + self.params.rest_gap_m
+        # a board seen only from below: what stands on it starts one board thickness above its underside
+        cuts = [(s, s.height, s.height + self.params.rest_gap_m) for s in self.surfaces] + \
+            [(u, u.height, u.height + self.params.board_thickness_m + self.params.rest_gap_m) for u in self.undersides]
+        self.under_above = {}
+        for k, (s, s_height, cut_z) in enumerate(cuts):
             cand = np.flatnonzero(z > cut_z)
             rim = self.params.rest_rim_m
             lo, hi = s.polygon.min(axis=0) - rim, s.polygon.max(axis=0) + rim
@@ -688,9 +708,28 @@ class _RestingCut:
                 above[cand[d < -self.params.rest_margin_m]] = True
                 edge = cand[(d >= -self.params.rest_margin_m) & (d < rim)]
                 if len(edge):
-                    above[edge[~_passes_through(self.points, edge, s.height, comp, self.params)]] = True
+                    above[edge[~_passes_through(self.points, edge, s_height, comp, self.params)]] = True
             if np.any(above):
                 self.masks.append((above, z <= cut_z))
+                if k >= len(self.surfaces):
+                    self.under_above[k - len(self.surfaces)] = (above, cut_z)
+
+    def structural_undersides(self, lab: np.ndarray, under_members: Sequence[np.ndarray]) -> set[int]:
+        """The undersides whose cut made a piece (a component wholly above the cut, ``lab`` the
+        labels after it) that holds most of another underside: the next board of a bookshelf with
+        the books under it is the bookshelf's own structure, not something standing on the board
+        below (a box on a board does not show a board's underside)."""
+        bad = set()
+        z = self.points[:, 2]
+        for k, (above, cut_z) in self.under_above.items():
+            for piece in np.unique(lab[above & (lab >= 0)]):
+                sel = lab == piece
+                if z[sel].min() <= cut_z:
+                    continue
+                if any(j != k and np.mean(sel[m]) >= 0.5 for j, m in enumerate(under_members)):
+                    bad.add(k)
+                    break
+        return bad
 
     def __call__(self, pairs: np.ndarray) -> np.ndarray:
         if self.masks is None:
@@ -702,7 +741,7 @@ class _RestingCut:
         return ok
 
 
-def _valleys(coord: np.ndarray, params: PatchParams) -> list[tuple[float, float]]:
+def valleys(coord: np.ndarray, params: PatchParams) -> list[tuple[float, float]]:
     """Gaps across a cluster along one axis, best first: ``(ratio, position)`` of each window of
     ``valley_width_m`` whose points per ``valley_bin_m`` are fewest in its neighbourhood relative
     to the flanks of ``valley_flank_m`` on both sides (each at least ``valley_min_density`` per
@@ -748,7 +787,7 @@ def _split_at_valleys(points: np.ndarray, lab: np.ndarray, params: PatchParams, 
         sel = groups.pop()
         parts = None
         if len(sel) >= 2 * params.valley_min_points:
-            cands = sorted((r, axis, x) for axis in (0, 1) for r, x in _valleys(points[sel, axis], params))
+            cands = sorted((r, axis, x) for axis in (0, 1) for r, x in valleys(points[sel, axis], params))
             for _, axis, x in cands:
                 sub = recluster(sel, axis, x)
                 found = [sel[sub == k] for k in range(int(sub.max()) + 1)]
@@ -794,7 +833,9 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
     ip, inrm = pts[idx], nrm[idx]
     t2 = time.perf_counter()
     surfaces, members = horizontal_surfaces(ip, inrm, params) if params.separate_resting else ([], [])
-    cut = _RestingCut(ip, surfaces, members, params) if surfaces else None
+    undersides, under_members = horizontal_surfaces(ip, inrm, params, facing=-1) \
+        if params.separate_resting and params.cut_above_undersides else ([], [])
+    cut = _RestingCut(ip, surfaces, members, params, undersides) if surfaces or undersides else None
     radii = weights = None
     centre = sensor if sensor is not None else origin
     step = 0.0
@@ -808,9 +849,17 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
                             params.tolerance_m, params.range_max_m)
         if params.density_range_m > 0:
             weights = (rng / params.density_range_m) ** 2
-    lab = euclidean_clusters(ip, params.tolerance_m, params.min_points, keep_pairs=cut, radii=radii,
-                             normals=inrm, normal_cos=params.range_normal_cos, coplanar=params.range_coplanar,
-                             weights=weights)
+    def cluster(keep_pairs):
+        return euclidean_clusters(ip, params.tolerance_m, params.min_points, keep_pairs=keep_pairs, radii=radii,
+                                  normals=inrm, normal_cos=params.range_normal_cos, coplanar=params.range_coplanar,
+                                  weights=weights)
+    lab = cluster(cut)
+    bad = cut.structural_undersides(lab, under_members) if cut is not None and undersides else set()
+    if bad:
+        undersides = [u for k, u in enumerate(undersides) if k not in bad]
+        under_members = [m for k, m in enumerate(under_members) if k not in bad]
+        cut = _RestingCut(ip, surfaces, members, params, undersides) if surfaces or undersides else None
+        lab = cluster(cut)
     if params.valley_ratio > 0 and len(lab):
         def recluster(sel, axis, at):
             def keep(pr):
@@ -835,11 +884,18 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
         lm = lm[lm >= 0]
         if len(lm):
             patches[int(np.bincount(lm).argmax())].surfaces.append(s)
+    for u, m in zip(undersides, under_members):
+        lm = lab[m]
+        lm = lm[lm >= 0]
+        if len(lm):
+            patches[int(np.bincount(lm).argmax())].unseen_tops.append(
+                dataclasses.replace(u, height=u.height + params.board_thickness_m))
     t3 = time.perf_counter()
     if info is not None:
         info.update({"points": int(len(pts)), "interior": int(len(idx)), **reasons,
                      "clustered": int(np.count_nonzero(lab >= 0)), "patches": len(patches),
-                     "surfaces": len(surfaces), "mesh_vertices": int(len(v)), "mesh_faces": int(len(f)),
+                     "surfaces": len(surfaces), "undersides": len(undersides), "mesh_vertices": int(len(v)),
+                     "mesh_faces": int(len(f)),
                      "J": J.tolist(), "max_shift_m": float(np.max(np.linalg.norm(vd - v, axis=1))),
                      "seconds_deform": round(t1 - t0, 3), "seconds_reject": round(t2 - t1, 3),
                      "seconds_cluster": round(t3 - t2, 3), "angular_step_deg": round(float(np.degrees(step)), 4)})

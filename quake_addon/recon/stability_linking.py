@@ -31,7 +31,9 @@ polygon, up to ``com_tolerance_m``, and it is not a sheet.
   ``top_clear_m`` above them in their ``top_cell_m`` column: the upper edge of a board, the top of
   a cabinet) within ``edge_reach_m`` of its own outline — from ``edge_below_m`` below to
   ``edge_above_m`` above its bottom — rests on it with its lowest ``surface_above_m``, if it
-  rises above them as in (b);
+  rises above them as in (b); a top point between the scanner and the object and above the scanner
+  hides the object's foot, so the bottom seen may lie higher by as much as the sight line over that
+  point rises up to the object (at most ``shadow_max_m``: a vase on a wardrobe seen from below);
   (d) when it has contacts of (a)-(c): its points within ``wall_contact_m`` of a wall in plan.
   The floor between an object and the wall it stands against is never seen, and patch extraction
   cut a band along the walls away, so a bed against two walls shows support only along its free
@@ -116,7 +118,7 @@ Parameters (:class:`LinkParams`): ``voxel_m`` = 0.02, ``floor_gap_m`` = 0.03 (mu
 (= ``PatchParams.rest_margin_m``), ``wall_contact_m`` = 0.10, ``min_contact_points`` = 3,
 ``min_rise_ratio`` = 0.5, ``min_width_m`` = 0.03, ``top_cell_m`` = 0.03, ``top_clear_m`` = 0.05,
 ``edge_below_m`` = 0.03, ``edge_above_m`` = 0.02, ``edge_reach_m`` = 0.15, ``min_top_points`` = 5,
-``unseen_band_m`` = 0.2, ``edge_support`` = True, ``held_parts`` = True, ``search_radius_m`` = 0.3,
+``unseen_band_m`` = 0.2, ``shadow_max_m`` = 0.10, ``edge_support`` = True, ``held_parts`` = True, ``search_radius_m`` = 0.3,
 ``ceiling_band_m`` = 0.4,
 ``max_link_m`` = 0.05, ``fuse_max_gap_m`` = 0.03, ``fuse_near_m`` = 0.03, ``fuse_near`` = 0.3,
 ``fuse_footprint`` = 0.6, ``fuse_view`` = 0.8, ``fuse_cover`` = 0.8, ``cover_cell_m`` = 0.05,
@@ -135,7 +137,7 @@ import numpy as np
 from ..geometry import (convex_hull_2d, distance_to_edges, distance_to_polygon, points_in_polygon, polygon_area,
                         polygon_min_width, signed_distance_to_polygon)
 from .object_mesh import footprint_rectangle
-from .patch_extraction import Patch, Surface, euclidean_clusters
+from .patch_extraction import Patch, PatchParams, Surface, euclidean_clusters, valleys
 
 __all__ = ["LinkParams", "LinkedObject", "LinkResult", "centre_of_mass", "support_polygon", "is_stable",
            "split_by_views", "link_patches"]
@@ -165,6 +167,9 @@ class LinkParams:
     edge_reach_m: float = 0.15
     min_top_points: int = 5
     unseen_band_m: float = 0.2
+    shadow_max_m: float = 0.10
+    gap_ratio: float = 0.2
+    gap_side: float = 0.85
     edge_support: bool = True
     held_parts: bool = True
     search_radius_m: float = 0.3
@@ -356,19 +361,28 @@ def _top_points(points: np.ndarray, params: LinkParams) -> np.ndarray:
 
 
 def _edge_contacts(points: np.ndarray, com: np.ndarray, tops: np.ndarray, footprint: np.ndarray,
-                   params: LinkParams) -> tuple[np.ndarray, float]:
+                   params: LinkParams, origin=None) -> tuple[np.ndarray, float]:
     """XY of an object's bottom and its height when it stands at the height of ``tops`` (the top
     points of another object whose plan ``footprint`` holds its centre of mass) within
     ``edge_reach_m`` of its own plan outline — a support surface seen edge-on or from below (a vase
     on a shelf board above the scanner).  Empty when it does not, or when it does not rise above
-    that height (the same top seen again)."""
+    that height (the same top seen again).  With the scanner's ``origin`` (one scan's patch), a top
+    point between the scanner and the object, above the scanner, hides the object's foot: its
+    bottom may then be as high as the sight line over that point reaches at the object."""
     pts = np.asarray(points, dtype=np.float64)
     z0 = float(np.percentile(pts[:, 2], 1))
     if z0 <= params.floor_gap_m + params.floor_tol_m or len(tops) < params.min_top_points or len(footprint) < 3:
         return _EMPTY, z0
     if signed_distance_to_polygon(np.asarray(com, float)[None, :2], footprint)[0] > 0:
         return _EMPTY, z0
-    t = tops[(tops[:, 2] >= z0 - params.edge_below_m) & (tops[:, 2] <= z0 + params.edge_above_m)]
+    below = np.full(len(tops), params.edge_below_m)
+    if origin is not None and len(tops):
+        o = np.asarray(origin, dtype=np.float64).reshape(3)
+        d_top = np.linalg.norm(tops[:, :2] - o[:2], axis=1)
+        d_obj = float(np.linalg.norm(np.asarray(com, float)[:2] - o[:2]))
+        rise = (tops[:, 2] - o[2]) * (d_obj - d_top) / np.maximum(d_top, 1e-6)
+        below += np.where((tops[:, 2] > o[2]) & (d_top < d_obj), np.clip(rise, 0.0, params.shadow_max_m), 0.0)
+    t = tops[(tops[:, 2] >= z0 - below) & (tops[:, 2] <= z0 + params.edge_above_m)]
     if len(t) < params.min_top_points:
         return _EMPTY, z0
     own = _hull(pts[:, :2])
@@ -448,6 +462,8 @@ class _Linker:
         self._extent: dict[int, tuple] = {}
         self._fuse_cache: dict[tuple, tuple[float, float]] = {}
         self._rests_cache: dict[tuple, frozenset] = {}
+        self._gap_params = PatchParams(valley_ratio=params.gap_ratio)
+        self.gaps: dict[tuple[int, int], tuple[int, float, bool]] = {}   # (S, L) -> (axis, position, S below it)
         views = {}
         for pa in self.patches:
             v = getattr(pa, "view", None)
@@ -516,7 +532,8 @@ class _Linker:
                 if q == p or q in self.contacts[p]:
                     continue
                 c, h = _edge_contacts(np.asarray(self.patches[p].points, dtype=np.float64),
-                                      self.clusters[p].com, self.tops[q], self.clusters[q].footprint, params)
+                                      self.clusters[p].com, self.tops[q], self.clusters[q].footprint, params,
+                                      origin=origin)
                 if len(c) >= params.min_contact_points:
                     self.contacts[p][int(q)] = (_hull(c), len(c), h, "edge")
                     self.rests_on_me[int(q)].add(p)
@@ -827,6 +844,108 @@ class _Linker:
                     return True
         return False
 
+    def _side_by_side(self, S: _Cluster, L: _Cluster) -> bool:
+        """Whether S and L are two views of one object standing on a third cluster (its front seen
+        from one spot, its side from another): both rest on the same stable cluster at one height
+        (within ``edge_below_m`` + ``edge_above_m``), and no scan saw through the space their
+        union's plan hull spans between the higher of their bottoms and the lower of their tops
+        (at most 1 - ``fuse_hidden`` of samples every 2 ``voxel_m`` seen free).  Needs scan views."""
+        if not self.views:
+            return False
+        ck = ("side", S.id, S.version, L.id, L.version)
+        hit = self._fuse_cache.get(ck)
+        if hit is not None:
+            return hit
+        p = self.p
+
+        def rest_heights(C: _Cluster, other: _Cluster) -> dict[int, list[float]]:
+            out: dict[int, list[float]] = {}
+            for m in C.members:
+                for q, (_, _, zs, _) in self.contacts[m].items():
+                    o = int(self.owner[q])
+                    if o in self.stable and o not in (C.id, other.id):
+                        out.setdefault(o, []).append(zs)
+            return out
+
+        hs, hl = rest_heights(S, L), rest_heights(L, S)
+        tol = p.edge_below_m + p.edge_above_m
+        out = any(o in hl and min(abs(a - b) for a in hs[o] for b in hl[o]) <= tol for o in hs)
+        if out:
+            lo = np.maximum(self.lo[S.members].min(axis=0), self.lo[L.members].min(axis=0))
+            hi = np.minimum(self.hi[S.members].max(axis=0), self.hi[L.members].max(axis=0))
+            hull = _hull(np.vstack([S.footprint, L.footprint]))
+            step = 2.0 * p.voxel_m
+            zs = np.arange(lo[2] + p.fuse_max_gap_m, hi[2] - p.fuse_max_gap_m, step)
+            hlo, hhi = hull.min(axis=0), hull.max(axis=0)
+            gx, gy = np.meshgrid(np.arange(hlo[0], hhi[0], step) + step / 2, np.arange(hlo[1], hhi[1], step) + step / 2)
+            xy = np.column_stack([gx.ravel(), gy.ravel()])
+            xy = xy[points_in_polygon(xy, hull)] if len(hull) >= 3 else xy[:0]
+            if len(zs) and len(xy):
+                smp = np.column_stack([np.repeat(xy, len(zs), axis=0), np.tile(zs, len(xy))])
+                free = np.zeros(len(smp), dtype=bool)
+                for v in self.views:
+                    free |= v.free(smp, p.fuse_max_gap_m)
+                out = float(np.mean(free)) <= 1.0 - p.fuse_hidden
+        self._fuse_cache[ck] = out
+        return out
+
+    def _gap_between(self, S: _Cluster, L: _Cluster) -> bool:
+        """Whether a gap in plan separates S and L (two desks back to back, their tops 2 cm apart):
+        along one of the room frame's axes, a window of the union's points whose density is at most
+        ``gap_ratio`` of its flanks' (:func:`~.patch_extraction.valleys`, every height at once)
+        with at least ``gap_side`` of S's points on one side and of L's on the other.  Such a gap
+        vetoes every fusion: one object seen in parts has no gap where its parts meet."""
+        if self.p.gap_ratio <= 0:
+            return False
+        ck = ("gap", S.id, S.version, L.id, L.version)
+        hit = self._fuse_cache.get(ck)
+        if hit is not None:
+            return hit
+        sp = np.vstack([self.patches[m].points for m in S.members])
+        lp = np.vstack([self.patches[m].points for m in L.members])
+        out = False
+        for axis in (0, 1):
+            cs, cl = float(np.median(sp[:, axis])), float(np.median(lp[:, axis]))
+            for _, x in valleys(np.concatenate([sp[:, axis], lp[:, axis]]), self._gap_params):
+                if not min(cs, cl) < x < max(cs, cl):
+                    continue
+                s_side = np.mean((sp[:, axis] < x) == (cs < x))
+                l_side = np.mean((lp[:, axis] < x) == (cl < x))
+                if s_side >= self.p.gap_side and l_side >= self.p.gap_side:
+                    out = True
+                    self.gaps[(S.id, L.id)] = (axis, float(x), cs < x)
+                    break
+            if out:
+                break
+        self._fuse_cache[ck] = out
+        return out
+
+    def cut_at_gaps(self, kept) -> int:
+        """Move what each of two objects kept apart by a gap holds beyond it (a strip of the
+        neighbour's top that one scan's patch joined to its own) to the other: the patch is split at
+        the gap.  Returns the number of patches split."""
+        n = 0
+        for (a, b), (axis, x, a_below) in sorted(self.gaps.items()):
+            if a not in kept or b not in kept:
+                continue
+            for mine, other, below in ((a, b, a_below), (b, a, not a_below)):
+                olo = self.lo[self.clusters[other].members].min(axis=0)
+                ohi = self.hi[self.clusters[other].members].max(axis=0)
+                for m in list(self.clusters[mine].members):
+                    P = self.patches[m]
+                    pts = np.asarray(P.points, dtype=np.float64)
+                    across = 1 - axis                         # beyond the gap, alongside the other object
+                    far = ((pts[:, axis] < x) != below) & (pts[:, across] >= olo[across]) & \
+                        (pts[:, across] <= ohi[across])
+                    if not np.any(far) or np.all(far):
+                        continue
+                    index = 1 + max(q.index for q in self.patches if q.scan == P.scan)
+                    self.patches[m], part = _split_patch(P, far, index)
+                    self.patches.append(part)
+                    self.clusters[other].members.append(len(self.patches) - 1)
+                    n += 1
+        return n
+
     def fuse(self) -> int:
         """Merge stable clusters where one is a view or a part of the other (module docstring);
         returns the number of fusions."""
@@ -857,12 +976,13 @@ class _Linker:
                 score = max(near / p.fuse_near if touching else 0.0,
                             foot / p.fuse_footprint if touching else 0.0,
                             cover / p.fuse_cover if not rests else 0.0,
-                            1.0 if touching and not rests and self._same_top(S, L) else 0.0)
+                            1.0 if touching and not rests and self._same_top(S, L) else 0.0,
+                            1.0 if touching and not rests and self._side_by_side(S, L) else 0.0)
                 if score < 1.0 and not rests and p.fuse_hidden <= 1.0:
                     score = max(score, self._hidden_under(S, L) / p.fuse_hidden)
                 if score < 1.0 or (best is not None and score <= best[0]):
                     continue
-                if not self._union_stable(A, B):
+                if not self._union_stable(A, B) or self._gap_between(S, L):
                     continue
                 best = (score, L.id, S.id, near, foot, cover)
             if best is None:
@@ -949,7 +1069,7 @@ def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) 
         for R in by_scan[Q.scan]:
             if R is Q:
                 continue
-            held = [s for s in R.surfaces
+            held = [s for s in R.surfaces + R.unseen_tops
                     if np.mean(qp[:, 2] < s.height - params.surface_below_m) <= params.view_split_below
                     and np.percentile(qp[:, 2], 1) <= s.height + params.surface_above_m
                     and np.all(s.polygon.min(axis=0) <= qhi[:2]) and np.all(s.polygon.max(axis=0) >= qlo[:2])
@@ -957,6 +1077,10 @@ def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) 
             if held:
                 resting.append((Q, max(held, key=lambda s: s.height)))
                 break
+        else:
+            edge = _edge_resting(Q, [R for R in by_scan[Q.scan] if R is not Q], params)
+            if edge is not None:
+                resting.append((Q, edge))
     next_index = {scan: max(pa.index for pa in ps) + 1 for scan, ps in by_scan.items()}
     g = params.view_split_grow_m
     for Q, surface in resting:
@@ -982,13 +1106,61 @@ def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) 
             d, _ = cKDTree(pp[inside]).query(qvox, k=1, distance_upper_bound=params.fuse_near_m)
             if np.mean(np.isfinite(d)) < params.view_split_cover:
                 continue
-            inside = _grow_on_surface(pp, inside, surface, height + g, params)
+            if surface.n_points:                         # a surface seen: take what joins the view above it
+                inside = _grow_on_surface(pp, inside, surface, height + g, params)
             if len(pp) - int(np.count_nonzero(inside)) < params.view_split_min_points:
+                continue
+            if _holds_a_board(pp[inside], P.unseen_tops, height, params):
                 continue
             out[i], part = _split_patch(P, inside, next_index[P.scan])
             next_index[P.scan] += 1
             out.append(part)
     return out
+
+
+def _edge_resting(Q: Patch, others: Sequence[Patch], params: LinkParams) -> Surface | None:
+    """The top ``Q`` stands at by edge support (c) on another patch of its own scan, as a
+    :class:`Surface` with no points (its height, the supporter's plan footprint), or None."""
+    if not params.edge_support:
+        return None
+    qp = np.asarray(Q.points, dtype=np.float64)
+    z0 = float(np.percentile(qp[:, 2], 1))
+    if z0 <= params.floor_gap_m + params.floor_tol_m or \
+            (Q.origin is not None and z0 < float(Q.origin[2]) - params.unseen_band_m):
+        return None
+    qlo, qhi = qp.min(axis=0), qp.max(axis=0)
+    com = centre_of_mass(qp, params.voxel_m)
+    reach = params.edge_reach_m
+    for R in others:
+        rp = np.asarray(R.points, dtype=np.float64)
+        rlo, rhi = rp.min(axis=0), rp.max(axis=0)
+        if rlo[2] > z0 + params.edge_above_m or rhi[2] < z0 - params.edge_below_m - params.shadow_max_m or \
+                np.any(rlo[:2] > qhi[:2] + reach) or np.any(rhi[:2] < qlo[:2] - reach):
+            continue
+        rep = _voxel_means(rp, params.voxel_m)
+        foot = _hull(rep[:, :2])
+        c, h = _edge_contacts(qp, com, _top_points(rep, params), foot, params, origin=Q.origin)
+        if len(c) >= params.min_contact_points:
+            return Surface(height=float(h), polygon=foot, area_m2=0.0, n_points=0)
+    return None
+
+
+def _holds_a_board(points: np.ndarray, boards: Sequence[Surface], above: float, params: LinkParams) -> bool:
+    """Whether ``points`` hold a board seen from below higher than ``above``: at least a third of
+    its outline's ``voxel_m`` cells at its height.  What would be split off would then be the
+    shelf's next board with the books under it, its own structure, not something standing on it."""
+    cell = params.voxel_m
+    for b in boards:
+        if b.height <= above + 2 * params.surface_above_m:
+            continue
+        band = points[(points[:, 2] >= b.height - 0.03) & (points[:, 2] <= b.height + 0.01)]
+        if len(band) == 0:
+            continue
+        band = band[points_in_polygon(band[:, :2], b.polygon)]
+        cells = len(np.unique(np.floor(band[:, :2] / cell).astype(np.int64), axis=0)) if len(band) else 0
+        if cells * cell * cell >= b.area_m2 / 3.0:
+            return True
+    return False
 
 
 def _grow_on_surface(points: np.ndarray, seed: np.ndarray, surface: Surface, z0: float,
@@ -1019,7 +1191,8 @@ def _split_patch(P: Patch, inside: np.ndarray, index: int) -> tuple[Patch, Patch
                                colours=take(P.colours, ~inside), blind=take(P.blind, ~inside),
                                surfaces=[s for s in P.surfaces if all(s is not m for m in mine)])
     part = dataclasses.replace(P, index=index, points=P.points[inside], normals=P.normals[inside],
-                               colours=take(P.colours, inside), blind=take(P.blind, inside), surfaces=mine)
+                               colours=take(P.colours, inside), blind=take(P.blind, inside), surfaces=mine,
+                               unseen_tops=[])
     return rest, part
 
 
@@ -1047,6 +1220,7 @@ def link_patches(patches: Sequence[Patch], frame_polygon, height: float, params:
             break
     t_link = time.perf_counter() - t0 - t_prep
     sup = L.final_supports()
+    gap_cuts = L.cut_at_gaps(set(sup))
     kept = sorted(sup, key=lambda c: (-len(L.clusters[c].keys), min(L.clusters[c].members)))
     ids = {c: f"object_{k:02d}" for k, c in enumerate(kept)}
     out = []
@@ -1063,7 +1237,7 @@ def link_patches(patches: Sequence[Patch], frame_polygon, height: float, params:
             surfaces=[s for p in ps for s in p.surfaces], patch_points=[len(p.points) for p in ps]))
     dropped = sorted(L.patches[i].key for c in L.clusters if c not in sup for i in L.clusters[c].members)
     metrics = {"patches": len(L.patches), "view_splits": len(L.patches) - n_in, "initially_stable": initially_stable,
-               "links": links, "fusions": fusions,
+               "links": links, "fusions": fusions, "gap_cuts": gap_cuts,
                "rounds": rounds, "objects": len(out), "dropped_patches": len(dropped),
                "unsupported_at_the_end": len(L.stable) - len(sup), "stability_evaluations": L.evaluations,
                "seconds_prepare": round(t_prep, 3), "seconds_link": round(t_link, 3),
