@@ -369,6 +369,42 @@ def test_two_views_of_one_desk_fuse_and_neighbours_stay_apart():
     assert [a["kind"] for a in res.actions] == ["fuse"]
 
 
+def test_two_desks_back_to_back_stay_two_objects():
+    # two desks 3 cm apart, tops at one height, seen apart by every scan but one, whose strip of
+    # mixed pixels joins their tops; touching (fuse_max_gap_m 4 cm here), the "same top" rule
+    # alone makes one desk of them: the gap in plan keeps them apart and the strip is cut at it
+    a, an = _desk(x0=1.0, y0=1.0)
+    b, bn = _desk(x0=1.0, y0=1.63)
+    strip, sn = _plane("z", 0.72, 1.4, 1.5, 1.5, 1.73, 0.01, (0, 0, 1))
+    patches = [_patch(a, an, "s0"), _patch(b, bn, "s1"), _patch(a, an, "s2"), _patch(b, bn, "s2", index=1),
+               _patch(strip, sn, "s3")]
+    params = LinkParams(fuse_max_gap_m=0.04)
+    res = link_patches(patches, ROOM, HEIGHT, params)
+    assert len(res.objects) == 2 and res.metrics["gap_cuts"] == 1
+    spans = sorted((o.points[:, 1].min(), o.points[:, 1].max()) for o in res.objects)
+    assert spans[0][0] == pytest.approx(1.0, abs=0.011) and spans[0][1] == pytest.approx(1.6, abs=0.011)
+    assert spans[1][0] == pytest.approx(1.63, abs=0.011) and spans[1][1] == pytest.approx(2.23, abs=0.011)
+    fused = link_patches(patches, ROOM, HEIGHT, dataclasses.replace(params, gap_ratio=0.0))
+    assert len(fused.objects) == 1                               # without the gap rule: one object
+
+
+def test_edge_support_sees_past_the_occluding_top_edge():
+    # a vase 12 cm behind the front edge of a 1.2 m cabinet, seen from a scanner at 1.0 m, 1.5 m in
+    # front: the edge hides its lowest 1.6 cm, so its bottom seen is above the cabinet's top
+    from quake_addon.recon.stability_linking import _edge_contacts
+    params = LinkParams()
+    cabinet_top = np.column_stack([np.full(46, 0.475), np.linspace(1.85, 2.75, 46), np.full(46, 1.2)])
+    footprint = np.array([[0.025, 1.85], [0.475, 1.85], [0.475, 2.75], [0.025, 2.75]])
+    z = np.arange(1.236, 1.45, 0.005)
+    ang = np.linspace(-np.pi / 2, np.pi / 2, 12)
+    vase = np.array([[0.31 + 0.045 * np.cos(t), 2.1 + 0.045 * np.sin(t), h] for h in z for t in ang])
+    com = centre_of_mass(vase)
+    origin = np.array([1.975, 2.1, 1.0])
+    assert len(_edge_contacts(vase, com, cabinet_top, footprint, params)[0]) == 0
+    contacts, height = _edge_contacts(vase, com, cabinet_top, footprint, params, origin=origin)
+    assert len(contacts) >= params.min_contact_points and height == pytest.approx(1.2)
+
+
 def test_floating_near_ceiling_patch_is_dropped():
     desk, dn = _desk()
     ceiling_junk, cn = _box((1.2, 1.1, 2.2), (1.5, 1.3, 2.25), 0.02)  # mis-estimated ceiling remnant
