@@ -72,7 +72,8 @@ the board, not on an unseen floor.
 
 **View splits** (``view_split``, beyond the thesis, :func:`split_by_views`, before linking): a
 resting view — a patch of one scan that rests on a support surface of another patch of the same
-scan, so patch extraction cut it there — splits the patches of other scans that still hold the
+scan, so patch extraction cut it there, or on the top of a board seen from below, or that stands
+by edge support (c) on another patch of its scan — splits the patches of other scans that still hold the
 same object joined to its support (a box in a shelf seen where mixed pixels join its bottom edge
 to the board): their points inside the box of what the resting view shows above its surface
 (grown by ``view_split_grow_m``), with what joins them above that surface inside its outline (the
@@ -93,7 +94,17 @@ the pair with the highest score first, when their union is stable and one of the
   (its ``cover_cell_m`` columns, grown by one, have L's points above S's top): a leg or pedestal
   under a desk top whose connection was not seen;
 - *same top*: they touch and have support surfaces at the same height (``surface_same_dz_m``)
-  whose outlines touch: one desk top seen in two parts.
+  whose outlines touch: one desk top seen in two parts;
+- *side by side*: they touch, both rest on one third cluster at one height, and no scan saw
+  through the space their union spans (at most 1 - ``fuse_hidden`` of it seen free): the front of
+  a box on a high board seen from one spot, its side from another.
+
+A *gap* vetoes every fusion: along one of the room frame's axes, the union's points show a window
+at most ``gap_ratio`` as dense as its flanks (through every height), with ``gap_side`` of each
+cluster's points on its own side (two desks back to back whose tops are 2 cm apart: each is stable,
+their tops are at one height, and views bridge them).  At the end, what one of two such objects
+holds beyond the gap, alongside the other (a strip of the neighbour's top a scan joined to its own
+view), is cut from its patch and given to the other.
 
 except when S rests on L (contacts of (b) or (c) on L's patches, and the floor alone does not
 hold S; edge contacts alone, at the height of a surface of a third cluster that S rests on too, are
@@ -122,7 +133,7 @@ Parameters (:class:`LinkParams`): ``voxel_m`` = 0.02, ``floor_gap_m`` = 0.03 (mu
 ``ceiling_band_m`` = 0.4,
 ``max_link_m`` = 0.05, ``fuse_max_gap_m`` = 0.03, ``fuse_near_m`` = 0.03, ``fuse_near`` = 0.3,
 ``fuse_footprint`` = 0.6, ``fuse_view`` = 0.8, ``fuse_cover`` = 0.8, ``cover_cell_m`` = 0.05,
-``surface_same_dz_m`` = 0.02, ``fuse`` = True, ``blind_support`` = True, ``fuse_hidden`` = 0.8,
+``surface_same_dz_m`` = 0.02, ``gap_ratio`` = 0.2, ``gap_side`` = 0.85, ``fuse`` = True, ``blind_support`` = True, ``fuse_hidden`` = 0.8,
 ``view_split`` = True, ``view_split_grow_m`` = 0.02, ``view_split_cover`` = 0.5, ``view_split_min_points``
 = 50, ``view_split_below`` = 0.1.  :meth:`LinkParams.thesis` is Algorithm 1 as printed.
 """
