@@ -110,7 +110,7 @@ from .pose_invariant_similarity import downsample
 
 __all__ = ["PatchParams", "Surface", "Patch", "ScanView", "subdivide_mesh", "room_mesh", "deform_room_mesh",
            "interior_mask", "euclidean_clusters", "horizontal_surfaces", "extract_patches", "scan_patches",
-           "blind_edge", "valleys"]
+           "blind_edge", "valleys", "valleys_of_histogram"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -750,7 +750,13 @@ def valleys(coord: np.ndarray, params: PatchParams) -> list[tuple[float, float]]
     b = params.valley_bin_m
     k = np.floor(coord / b).astype(np.int64)
     k0 = int(k.min())
-    h = np.bincount(k - k0).astype(np.float64)
+    return valleys_of_histogram(np.bincount(k - k0).astype(np.float64), k0, params)
+
+
+def valleys_of_histogram(h: np.ndarray, k0: int, params: PatchParams) -> list[tuple[float, float]]:
+    """:func:`valleys` of the points counted per ``valley_bin_m`` bin, ``h[i]`` the count of bin
+    ``k0 + i`` (bin k spans [k, k + 1) x ``valley_bin_m``): histograms of parts add up."""
+    b = params.valley_bin_m
     w = max(1, int(round(params.valley_width_m / b)))
     f = max(1, int(round(params.valley_flank_m / b)))
     if len(h) < 2 * f + w:

@@ -148,7 +148,7 @@ import numpy as np
 from ..geometry import (convex_hull_2d, distance_to_edges, distance_to_polygon, points_in_polygon, polygon_area,
                         polygon_min_width, signed_distance_to_polygon)
 from .object_mesh import footprint_rectangle
-from .patch_extraction import Patch, PatchParams, Surface, euclidean_clusters, valleys
+from .patch_extraction import Patch, PatchParams, Surface, euclidean_clusters, valleys_of_histogram
 
 __all__ = ["LinkParams", "LinkedObject", "LinkResult", "centre_of_mass", "support_polygon", "is_stable",
            "split_by_views", "link_patches"]
@@ -900,6 +900,30 @@ class _Linker:
         self._fuse_cache[ck] = out
         return out
 
+    def _histogram(self, C: _Cluster, axis: int) -> tuple[np.ndarray, int]:
+        """The cluster's points counted per ``valley_bin_m`` along ``axis``: (counts, first bin),
+        summed from its patches' (cached per patch and per cluster version)."""
+        ck = ("hist", C.id, C.version, axis)
+        hit = self._fuse_cache.get(ck)
+        if hit is not None:
+            return hit
+        b = self._gap_params.valley_bin_m
+        parts = []
+        for m in C.members:
+            key = ("phist", m, axis)
+            ph = self._fuse_cache.get(key)
+            if ph is None:
+                k = np.floor(np.asarray(self.patches[m].points[:, axis], dtype=np.float64) / b).astype(np.int64)
+                ph = (np.bincount(k - int(k.min())).astype(np.float64), int(k.min()))
+                self._fuse_cache[key] = ph
+            parts.append(ph)
+        k0 = min(k for _, k in parts)
+        h = np.zeros(max(k + len(c) for c, k in parts) - k0)
+        for c, k in parts:
+            h[k - k0:k - k0 + len(c)] += c
+        self._fuse_cache[ck] = (h, k0)
+        return h, k0
+
     def _gap_between(self, S: _Cluster, L: _Cluster) -> bool:
         """Whether a gap in plan separates S and L (two desks back to back, their tops 2 cm apart):
         along one of the room frame's axes, a window of the union's points whose density is at most
@@ -912,16 +936,22 @@ class _Linker:
         hit = self._fuse_cache.get(ck)
         if hit is not None:
             return hit
-        sp = np.vstack([self.patches[m].points for m in S.members])
-        lp = np.vstack([self.patches[m].points for m in L.members])
         out = False
         for axis in (0, 1):
-            cs, cl = float(np.median(sp[:, axis])), float(np.median(lp[:, axis]))
-            for _, x in valleys(np.concatenate([sp[:, axis], lp[:, axis]]), self._gap_params):
+            (hs, ks), (hl, kl) = self._histogram(S, axis), self._histogram(L, axis)
+            k0 = min(ks, kl)
+            h = np.zeros(max(ks + len(hs), kl + len(hl)) - k0)
+            h[ks - k0:ks - k0 + len(hs)] += hs
+            h[kl - k0:kl - k0 + len(hl)] += hl
+            b = self._gap_params.valley_bin_m
+            cs, cl = (ks + _median_bin(hs)) * b, (kl + _median_bin(hl)) * b
+            for _, x in valleys_of_histogram(h, k0, self._gap_params):
                 if not min(cs, cl) < x < max(cs, cl):
                     continue
-                s_side = np.mean((sp[:, axis] < x) == (cs < x))
-                l_side = np.mean((lp[:, axis] < x) == (cl < x))
+                cut = int(round(x / b))                   # the first bin above the gap's middle
+                s_below = float(hs[:max(0, cut - ks)].sum()) / float(hs.sum())
+                l_below = float(hl[:max(0, cut - kl)].sum()) / float(hl.sum())
+                s_side, l_side = (s_below, 1.0 - l_below) if cs < x else (1.0 - s_below, l_below)
                 if s_side >= self.p.gap_side and l_side >= self.p.gap_side:
                     out = True
                     self.gaps[(S.id, L.id)] = (axis, float(x), cs < x)
@@ -986,9 +1016,9 @@ class _Linker:
                     continue
                 score = max(near / p.fuse_near if touching else 0.0,
                             foot / p.fuse_footprint if touching else 0.0,
-                            cover / p.fuse_cover if not rests else 0.0,
-                            1.0 if touching and not rests and self._same_top(S, L) else 0.0,
-                            1.0 if touching and not rests and self._side_by_side(S, L) else 0.0)
+                            cover / p.fuse_cover if not rests else 0.0)
+                if score < 1.0 and touching and not rests and (self._same_top(S, L) or self._side_by_side(S, L)):
+                    score = 1.0
                 if score < 1.0 and not rests and p.fuse_hidden <= 1.0:
                     score = max(score, self._hidden_under(S, L) / p.fuse_hidden)
                 if score < 1.0 or (best is not None and score <= best[0]):
@@ -1127,6 +1157,12 @@ def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) 
             next_index[P.scan] += 1
             out.append(part)
     return out
+
+
+def _median_bin(h: np.ndarray) -> float:
+    """The (fractional) bin index of the median of a histogram."""
+    c = np.cumsum(h)
+    return float(np.searchsorted(c, c[-1] / 2.0)) + 0.5
 
 
 def _edge_resting(Q: Patch, others: Sequence[Patch], params: LinkParams) -> Surface | None:
