@@ -917,12 +917,9 @@ class _Linker:
                 ph = (np.bincount(k - int(k.min())).astype(np.float64), int(k.min()))
                 self._fuse_cache[key] = ph
             parts.append(ph)
-        k0 = min(k for _, k in parts)
-        h = np.zeros(max(k + len(c) for c, k in parts) - k0)
-        for c, k in parts:
-            h[k - k0:k - k0 + len(c)] += c
-        self._fuse_cache[ck] = (h, k0)
-        return h, k0
+        out = _add_histograms(parts)
+        self._fuse_cache[ck] = out
+        return out
 
     def _gap_between(self, S: _Cluster, L: _Cluster) -> bool:
         """Whether a gap in plan separates S and L (two desks back to back, their tops 2 cm apart):
@@ -939,10 +936,7 @@ class _Linker:
         out = False
         for axis in (0, 1):
             (hs, ks), (hl, kl) = self._histogram(S, axis), self._histogram(L, axis)
-            k0 = min(ks, kl)
-            h = np.zeros(max(ks + len(hs), kl + len(hl)) - k0)
-            h[ks - k0:ks - k0 + len(hs)] += hs
-            h[kl - k0:kl - k0 + len(hl)] += hl
+            h, k0 = _add_histograms([(hs, ks), (hl, kl)])
             b = self._gap_params.valley_bin_m
             cs, cl = (ks + _median_bin(hs)) * b, (kl + _median_bin(hl)) * b
             for _, x in valleys_of_histogram(h, k0, self._gap_params):
@@ -1157,6 +1151,15 @@ def split_by_views(patches: Sequence[Patch], params: LinkParams = LinkParams()) 
             next_index[P.scan] += 1
             out.append(part)
     return out
+
+
+def _add_histograms(parts) -> tuple[np.ndarray, int]:
+    """The sum of histograms ``(counts, first bin)`` over a common range: (counts, first bin)."""
+    k0 = min(k for _, k in parts)
+    h = np.zeros(max(k + len(c) for c, k in parts) - k0)
+    for c, k in parts:
+        h[k - k0:k - k0 + len(c)] += c
+    return h, k0
 
 
 def _median_bin(h: np.ndarray) -> float:
