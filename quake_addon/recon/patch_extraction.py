@@ -860,7 +860,7 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
                                   normals=inrm, normal_cos=params.range_normal_cos, coplanar=params.range_coplanar,
                                   weights=weights)
     lab = cluster(cut)
-    bad = cut.structural_undersides(lab, under_members) if cut is not None and undersides else set()
+    bad = cut.structural_undersides(lab, under_members) if undersides else set()
     if bad:
         undersides = [u for k, u in enumerate(undersides) if k not in bad]
         under_members = [m for k, m in enumerate(under_members) if k not in bad]
@@ -885,17 +885,16 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
                              colours=None if colours is None else np.asarray(colours)[g],
                              origin=None if origin is None else np.asarray(origin, dtype=np.float64).reshape(3),
                              blind=None if blind is None else np.asarray(blind, dtype=bool)[g]))
-    for s, m in zip(surfaces, members):                 # each surface to the patch holding most of it
+    def holder(m):                                      # the patch holding most of a surface's points
         lm = lab[m]
         lm = lm[lm >= 0]
-        if len(lm):
-            patches[int(np.bincount(lm).argmax())].surfaces.append(s)
+        return int(np.bincount(lm).argmax()) if len(lm) else None
+    for s, m in zip(surfaces, members):
+        if (k := holder(m)) is not None:
+            patches[k].surfaces.append(s)
     for u, m in zip(undersides, under_members):
-        lm = lab[m]
-        lm = lm[lm >= 0]
-        if len(lm):
-            patches[int(np.bincount(lm).argmax())].unseen_tops.append(
-                dataclasses.replace(u, height=u.height + params.board_thickness_m))
+        if (k := holder(m)) is not None:
+            patches[k].unseen_tops.append(dataclasses.replace(u, height=u.height + params.board_thickness_m))
     t3 = time.perf_counter()
     if info is not None:
         info.update({"points": int(len(pts)), "interior": int(len(idx)), **reasons,
