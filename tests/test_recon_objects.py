@@ -291,6 +291,43 @@ def test_a_box_on_a_board_seen_only_from_below_is_cut_from_it_and_rests_on_the_s
     assert box_obj.support == shelf_obj.id and box_obj.support_height == pytest.approx(1.8, abs=0.03)
 
 
+def _yawed_box(centre, size, yaw_deg, z0, step, rng):
+    """The top and four sides of a box of ``size`` (w, d, h) standing at ``z0``, turned by
+    ``yaw_deg``, its normals jittered by about 3 degrees (scan normals are not exact)."""
+    w, d, h = size
+    pts, nrm = _box((-w / 2, -d / 2, z0), (w / 2, d / 2, z0 + h), step)
+    a = np.radians(yaw_deg)
+    R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    nrm = nrm @ R.T + rng.normal(0.0, 0.05, nrm.shape)
+    return pts @ R.T + np.array([centre[0], centre[1], 0.0]), nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+
+
+def test_a_box_on_a_box_of_another_yaw_is_cut_at_the_seam():
+    # storage's box on a box: the upper one, turned 15 degrees, hides the lower one's lid (no
+    # surface to cut at); their side faces turn at the seam, where the patch is cut.  One tall box,
+    # or a stack of two at one yaw, stays whole.
+    rng = np.random.default_rng(5)
+    room, rn = _room_shell()
+    lower = _yawed_box((1.5, 1.2), (0.5, 0.4, 0.4), 0.0, 0.0, 0.01, rng)
+    lower = (lower[0][lower[1][:, 2] < 0.9], lower[1][lower[1][:, 2] < 0.9])      # its lid hidden
+    upper = _yawed_box((1.5, 1.2), (0.45, 0.35, 0.3), 15.0, 0.4, 0.01, rng)
+    pts, nrm = np.vstack([room, lower[0], upper[0]]), np.vstack([rn, lower[1], upper[1]])
+    joined = extract_patches(pts, nrm, None, ROOM, HEIGHT, PatchParams(seam_min_deg=0.0), scan="s0")
+    assert len(joined) == 1
+    patches = extract_patches(pts, nrm, None, ROOM, HEIGHT, scan="s0")
+    assert len(patches) == 2
+    low, high = sorted(patches, key=lambda q: q.points[:, 2].min())
+    assert low.points[:, 2].max() == pytest.approx(0.4, abs=0.015)
+    assert high.points[:, 2].min() == pytest.approx(0.4, abs=0.015)
+    res = link_patches(patches, ROOM, HEIGHT)                 # the upper box rests on the lower one
+    assert len(res.objects) == 2
+    floor_obj, top_obj = sorted(res.objects, key=lambda o: o.points[:, 2].min())
+    assert top_obj.support == floor_obj.id
+    same = _yawed_box((1.5, 1.2), (0.5, 0.4, 0.3), 0.0, 0.4, 0.01, rng)            # same yaw on top
+    pts = np.vstack([room, lower[0], same[0]])
+    assert len(extract_patches(pts, np.vstack([rn, lower[1], same[1]]), None, ROOM, HEIGHT, scan="s0")) == 1
+
+
 def test_a_cut_seen_from_one_spot_splits_the_joined_view_of_another():
     (shelf, sn), (box, bn) = _shelf_with_box()
     board = shelf[:, 2] <= 0.125
@@ -327,6 +364,22 @@ def test_two_views_of_a_box_on_a_counter_fuse_though_one_sees_its_front_only():
     res = link_patches(patches, ROOM, HEIGHT)
     boxes = [o for o in res.objects if o.points[:, 2].min() > 0.85]
     assert len(boxes) == 1 and ("a", 1) in boxes[0].patches and {k[0] for k in boxes[0].patches} == {"a", "b"}
+    assert boxes[0].support != "floor" and len(res.objects) == 2
+
+
+def test_two_views_of_a_box_on_a_cabinet_whose_top_no_scan_saw_fuse():
+    # the office's box on the 1.8 m cabinet: both views stand on the cabinet's unseen top by edge
+    # support, and the front view's bottom strip is a "top" the other view stands on too: standing
+    # on the same edge side by side, not on each other
+    cabinet, cn = _box((1.0, 0.05, 0.0), (2.6, 0.5, 1.8), 0.01, faces=(1, 2, 3, 4))
+    box, bn = _box((1.35, 0.12, 1.8), (1.65, 0.38, 2.0), 0.01)
+    front = box[:, 1] <= 0.2
+    edge, en = _plane("z", 1.8, 1.35, 1.65, 0.09, 0.11, 0.01, (0, 0, 1))
+    a_front = _patch(np.vstack([box[front], edge]), np.vstack([bn[front], en]), "a", 1)
+    patches = [_patch(cabinet, cn, "a"), a_front, _patch(box, bn, "b"), _patch(cabinet, cn, "b", 1)]
+    res = link_patches(patches, ROOM, HEIGHT)
+    boxes = [o for o in res.objects if o.points[:, 2].min() > 1.75]
+    assert len(boxes) == 1 and {k[0] for k in boxes[0].patches} == {"a", "b"}
     assert boxes[0].support != "floor" and len(res.objects) == 2
 
 

@@ -80,6 +80,11 @@ Beyond the thesis (``PatchParams.thesis()`` switches all of it off):
   ``board_thickness_m`` (the thinnest board) plus ``rest_gap_m`` above the underside; they are no
   support surfaces (their top is unknown): stability reasoning's edge support finds what stands on
   them.
+- **Boxes on boxes of another yaw** (``seam_min_deg``, :func:`yaw_seam`): a box standing on a
+  box whose lid it hides leaves no surface to cut at, but its side faces turn at the seam between
+  them; a cluster whose side points' azimuths (modulo 90 degrees) below and above one height are
+  each concentrated and differ by ``seam_min_deg`` or more is cut there (like a gap in plan, along
+  z), and the two patches are marked as seen apart (``Patch.apart``: no fusion joins them again).
 - ``min_view_cos`` (0: off): inside points whose normal is more than arccos(min_view_cos) from
   their viewing ray are dropped (mixed-pixel veils that bridge neighbouring objects lie along the
   rays; real surfaces seen at grazing angles go with them).
@@ -91,7 +96,9 @@ Parameters (:class:`PatchParams`): ``edge_m`` = 0.25, ``iterations`` = 30, ``ste
 True, ``surface_normal_cos`` = 0.94, ``surface_tolerance_m`` = 0.05, ``surface_max_dz_m`` = 0.02,
 ``surface_min_area_m2`` = 0.01, ``rest_gap_m`` = 0.03, ``rest_margin_m`` = 0.01, ``rest_rim_m`` = 0.03,
 ``rest_pass_below_m`` = 0.04, ``rest_pass_depth_m`` = 0.15, ``rest_pass_xy_m`` = 0.02, ``cut_above_undersides``
-= True, ``board_thickness_m`` = 0.01.
+= True, ``board_thickness_m`` = 0.01, ``seam_min_deg`` = 8, ``seam_side_max_nz`` = 0.3,
+``seam_min_concentration`` = 0.7, ``seam_min_side_points`` = 50, ``seam_min_height_m`` = 0.05,
+``seam_min_part_points`` = 300.
 """
 from __future__ import annotations
 
@@ -157,6 +164,12 @@ class PatchParams:
     valley_flank_m: float = 0.08
     valley_min_density: float = 20.0
     valley_min_points: int = 300
+    seam_min_deg: float = 8.0
+    seam_side_max_nz: float = 0.3
+    seam_min_concentration: float = 0.7
+    seam_min_side_points: int = 50
+    seam_min_height_m: float = 0.05
+    seam_min_part_points: int = 300
     view_az_deg: float = 1.0
     view_el_deg: float = 0.5
     density_range_m: float = 0.0
@@ -165,7 +178,8 @@ class PatchParams:
     def thesis(cls) -> "PatchParams":
         """The thesis' method: 15 cm from the whole boundary, no cut between resting objects, no
         grazing filter."""
-        return cls(wall_boundary_m=None, floor_boundary_m=None, separate_resting=False, cut_above_undersides=False)
+        return cls(wall_boundary_m=None, floor_boundary_m=None, separate_resting=False, cut_above_undersides=False,
+                   seam_min_deg=0.0)
 
 
 @dataclasses.dataclass
@@ -258,6 +272,8 @@ class Patch:
     origin: np.ndarray | None = None   # the scanner (sensor origin) in the room frame
     blind: np.ndarray | None = None    # (n,) bool: at the lower edge of the scanner's field of view
     view: ScanView | None = None       # what the scan saw (shared by the scan's patches)
+    # the keys of patches of the same scan cut from this one at a yaw seam (:func:`yaw_seam`)
+    apart: set = dataclasses.field(default_factory=set)
 
     @property
     def key(self) -> tuple[str, int]:
@@ -812,6 +828,76 @@ def _split_at_valleys(points: np.ndarray, lab: np.ndarray, params: PatchParams, 
     return res
 
 
+def yaw_seam(points: np.ndarray, normals: np.ndarray, params: PatchParams) -> float | None:
+    """The height at which a cluster's side faces turn: a box standing on a box of another yaw (no
+    lid left visible between them, so no surface cuts them apart) has side faces of one azimuth
+    below the seam and of another above it.  Side points (|normal z| <= ``seam_side_max_nz``) give
+    their normal's azimuth modulo 90 degrees (a box's four faces alike), averaged as the unit vector
+    of four times the angle; the seam is the height that splits them into a lower and an upper part
+    whose resultant lengths add up most (the circular version of Otsu's threshold; heights at least
+    ``seam_min_height_m`` from the side points' lowest and highest, each part at least
+    ``seam_min_side_points`` points).  It is returned when both parts are concentrated (resultant
+    length per point at least ``seam_min_concentration``: faces of one box, not a round vase or a
+    chair's legs) and their mean azimuths differ by at least ``seam_min_deg``; else None."""
+    nrm = np.asarray(normals, dtype=np.float64)
+    side = np.abs(nrm[:, 2]) <= params.seam_side_max_nz
+    m = int(params.seam_min_side_points)
+    if np.count_nonzero(side) < 2 * m:
+        return None
+    z = np.asarray(points, dtype=np.float64)[side, 2]
+    ang = 4.0 * np.arctan2(nrm[side, 1], nrm[side, 0])
+    order = np.argsort(z, kind="stable")
+    z, c, s = z[order], np.cos(ang[order]), np.sin(ang[order])
+    cc, cs = np.cumsum(c), np.cumsum(s)
+    n = len(z)
+    k = np.arange(m, n - m + 1)                         # lower part: the k lowest side points
+    k = k[(z[k - 1] < z[k]) & (z[k] - z[0] >= params.seam_min_height_m) &
+          (z[-1] - z[k - 1] >= params.seam_min_height_m)]
+    if len(k) == 0:
+        return None
+    lo = np.hypot(cc[k - 1], cs[k - 1])
+    hi = np.hypot(cc[-1] - cc[k - 1], cs[-1] - cs[k - 1])
+    j = int(np.argmax(lo + hi))
+    kk = int(k[j])
+    if lo[j] / kk < params.seam_min_concentration or hi[j] / (n - kk) < params.seam_min_concentration:
+        return None
+    a = np.arctan2(cs[kk - 1], cc[kk - 1])
+    b = np.arctan2(cs[-1] - cs[kk - 1], cc[-1] - cc[kk - 1])
+    turn = abs(np.degrees(np.angle(np.exp(1j * (a - b))))) / 4.0
+    return 0.5 * float(z[kk - 1] + z[kk]) if turn >= params.seam_min_deg else None
+
+
+def _split_at_seams(points: np.ndarray, normals: np.ndarray, lab: np.ndarray, params: PatchParams, recluster):
+    """Each cluster cut at its :func:`yaw_seam` (the edges crossing the seam's height dropped,
+    ``recluster(indices, 2, height)``), and its parts again, while a seam separates it into parts of
+    at least ``min_points`` (and ``seam_min_part_points`` each side of the seam: a desk leg's few
+    faces below its apron are no box).  Returns the new labels (as :func:`_split_at_valleys`) and the cuts
+    made, each as (the indices below the seam, those above it)."""
+    groups = [np.flatnonzero(lab == k) for k in range(int(lab.max()) + 1)]
+    out, cuts = [], []
+    while groups:
+        sel = groups.pop()
+        at = yaw_seam(points[sel], normals[sel], params)
+        parts = None
+        if at is not None:
+            sub = recluster(sel, 2, at)
+            found = [sel[sub == k] for k in range(int(sub.max()) + 1)]
+            found = [q for q in found if len(q) >= params.min_points]
+            z = points[sel, 2]
+            enough = min(np.count_nonzero(z <= at), np.count_nonzero(z > at)) >= params.seam_min_part_points
+            parts = found if len(found) >= 2 and enough else None
+        if parts is None:
+            out.append(sel)
+        else:
+            groups.extend(parts)
+            cuts.append((sel[z <= at], sel[z > at]))
+    res = np.full(len(points), -1, dtype=np.int64)
+    out.sort(key=lambda q: (-len(q), int(q.min())))
+    for k, q in enumerate(out):
+        res[q] = k
+    return res, cuts
+
+
 # ------------------------------------------------------------------------------------- patches
 def extract_patches(points, normals, colours, frame_polygon, height: float, params: PatchParams = PatchParams(),
                     *, scan: str = "", origin=None, sensor=None, blind=None,
@@ -866,15 +952,18 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
         under_members = [m for k, m in enumerate(under_members) if k not in bad]
         cut = _RestingCut(ip, surfaces, members, params, undersides) if surfaces or undersides else None
         lab = cluster(cut)
+    def recluster(sel, axis, at):                      # the clusters of ``sel`` cut by the plane x[axis] = at
+        def keep(pr):
+            ok = (ip[sel[pr[:, 0]], axis] - at) * (ip[sel[pr[:, 1]], axis] - at) >= 0
+            return ok & cut(sel[pr]) if cut is not None else ok
+        return euclidean_clusters(ip[sel], params.tolerance_m, 1, keep_pairs=keep,
+                                  radii=None if radii is None else radii[sel], normals=inrm[sel],
+                                  normal_cos=params.range_normal_cos, coplanar=params.range_coplanar)
     if params.valley_ratio > 0 and len(lab):
-        def recluster(sel, axis, at):
-            def keep(pr):
-                ok = (ip[sel[pr[:, 0]], axis] - at) * (ip[sel[pr[:, 1]], axis] - at) >= 0
-                return ok & cut(sel[pr]) if cut is not None else ok
-            return euclidean_clusters(ip[sel], params.tolerance_m, 1, keep_pairs=keep,
-                                      radii=None if radii is None else radii[sel], normals=inrm[sel],
-                                      normal_cos=params.range_normal_cos, coplanar=params.range_coplanar)
         lab = _split_at_valleys(ip, lab, params, recluster)
+    seams = []
+    if params.seam_min_deg > 0 and len(lab):
+        lab, seams = _split_at_seams(ip, inrm, lab, params, recluster)
     if cut is not None:
         surfaces, members = cut.surfaces, cut.members
     patches = []
@@ -885,6 +974,11 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
                              colours=None if colours is None else np.asarray(colours)[g],
                              origin=None if origin is None else np.asarray(origin, dtype=np.float64).reshape(3),
                              blind=None if blind is None else np.asarray(blind, dtype=bool)[g]))
+    for below, above in seams:                          # what a seam cut apart stays apart
+        for a in set(lab[below].tolist()) - {-1}:
+            for b in set(lab[above].tolist()) - {-1}:
+                patches[a].apart.add((scan, b))
+                patches[b].apart.add((scan, a))
     def holder(m):                                      # the patch holding most of a surface's points
         lm = lab[m]
         lm = lm[lm >= 0]

@@ -67,7 +67,7 @@ from .stability_linking import LinkParams, link_patches
 __all__ = ["RECON_VERSION", "STAGES", "ReconParams", "reconstruct", "stderr_progress"]
 
 #: Bump when a stage's output changes for the same inputs: cached stages are then redone.
-RECON_VERSION = 3
+RECON_VERSION = 4
 TOOL = "quake reconstruct"
 CACHE = "recon"
 PLOTS = "plots"

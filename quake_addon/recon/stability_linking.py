@@ -99,7 +99,9 @@ the pair with the highest score first, when their union is stable and one of the
   through the space their union spans (at most 1 - ``fuse_hidden`` of it seen free): the front of
   a box on a high board seen from one spot, its side from another.
 
-A *gap* vetoes every fusion: along one of the room frame's axes, the union's points show a window
+Two clusters holding patches of one scan that patch extraction cut apart at a yaw seam
+(``Patch.apart``: a box on a box of another yaw, which the footprint rule would fuse) are never
+fused.  A *gap* vetoes every fusion: along one of the room frame's axes, the union's points show a window
 at most ``gap_ratio`` as dense as its flanks (through every height), with ``gap_side`` of each
 cluster's points on its own side (two desks back to back whose tops are 2 cm apart: each is stable,
 their tops are at one height, and views bridge them).  At the end, what one of two such objects
@@ -107,8 +109,9 @@ holds beyond the gap, alongside the other (a strip of the neighbour's top a scan
 view), is cut from its patch and given to the other.
 
 except when S rests on L (contacts of (b) or (c) on L's patches, and the floor alone does not
-hold S; edge contacts alone, at the height of a surface of a third cluster that S rests on too, are
-standing beside L on that surface, not on L: two views of one box on a counter): then only a
+hold S; edge contacts alone, at the height of a surface of a third cluster that S rests on too, or
+of a third cluster both rest on at that height, are standing beside L on it, not on L: two views of
+one box on a counter, or on a cabinet whose top no scan saw): then only a
 *view* with at least ``fuse_view`` of S near L fuses (the same books seen
 again), so a vase on a desk, which some scan saw joined to the desk top, is not swallowed by the
 desk.  Voxel overlap, not distance: distinct objects that touch (a chair at a desk, a box beside a
@@ -736,6 +739,8 @@ class _Linker:
             h_big = [self.contacts[p][q][2] for p in small.members for q in self.contacts[p] if q in bigm]
             h_other = [self.contacts[p][q][2] for p in small.members for q in self.contacts[p]
                        if q not in bigm and self.contacts[p][q][3] == "surface"]
+            # or on the edge of a board no scan saw from above, which big stands on too
+            h_other += self._common_rest(small, big)
             tol = self.p.edge_below_m + self.p.edge_above_m
             if h_other and all(min(abs(h - o) for o in h_other) <= tol for h in h_big):
                 kinds = set()
@@ -855,6 +860,23 @@ class _Linker:
                     return True
         return False
 
+    def _rest_heights(self, C: _Cluster, other: _Cluster) -> dict[int, list[float]]:
+        """The heights at which C rests on each stable cluster but itself and ``other``."""
+        out: dict[int, list[float]] = {}
+        for m in C.members:
+            for q, (_, _, zs, _) in self.contacts[m].items():
+                o = int(self.owner[q])
+                if o in self.stable and o not in (C.id, other.id):
+                    out.setdefault(o, []).append(zs)
+        return out
+
+    def _common_rest(self, S: _Cluster, L: _Cluster) -> list[float]:
+        """The heights at which S rests on a third stable cluster that L rests on at the same
+        height (within ``edge_below_m`` + ``edge_above_m``)."""
+        hs, hl = self._rest_heights(S, L), self._rest_heights(L, S)
+        tol = self.p.edge_below_m + self.p.edge_above_m
+        return [a for o in hs if o in hl for a in hs[o] if min(abs(a - b) for b in hl[o]) <= tol]
+
     def _side_by_side(self, S: _Cluster, L: _Cluster) -> bool:
         """Whether S and L are two views of one object standing on a third cluster (its front seen
         from one spot, its side from another): both rest on the same stable cluster at one height
@@ -869,18 +891,7 @@ class _Linker:
             return hit
         p = self.p
 
-        def rest_heights(C: _Cluster, other: _Cluster) -> dict[int, list[float]]:
-            out: dict[int, list[float]] = {}
-            for m in C.members:
-                for q, (_, _, zs, _) in self.contacts[m].items():
-                    o = int(self.owner[q])
-                    if o in self.stable and o not in (C.id, other.id):
-                        out.setdefault(o, []).append(zs)
-            return out
-
-        hs, hl = rest_heights(S, L), rest_heights(L, S)
-        tol = p.edge_below_m + p.edge_above_m
-        out = any(o in hl and min(abs(a - b) for a in hs[o] for b in hl[o]) <= tol for o in hs)
+        out = bool(self._common_rest(S, L))
         if out:
             lo = np.maximum(self.lo[S.members].min(axis=0), self.lo[L.members].min(axis=0))
             hi = np.minimum(self.hi[S.members].max(axis=0), self.hi[L.members].max(axis=0))
@@ -920,6 +931,12 @@ class _Linker:
         out = _add_histograms(parts)
         self._fuse_cache[ck] = out
         return out
+
+    def _seen_apart(self, S: _Cluster, L: _Cluster) -> bool:
+        """Whether a scan cut a patch of S from a patch of L at a yaw seam (``Patch.apart``): a box
+        on a box of another yaw, which every footprint rule would fuse."""
+        keys = {self.patches[q].key for q in L.members}
+        return any(self.patches[p].apart & keys for p in S.members)
 
     def _gap_between(self, S: _Cluster, L: _Cluster) -> bool:
         """Whether a gap in plan separates S and L (two desks back to back, their tops 2 cm apart):
@@ -1017,7 +1034,7 @@ class _Linker:
                     score = max(score, self._hidden_under(S, L) / p.fuse_hidden)
                 if score < 1.0 or (best is not None and score <= best[0]):
                     continue
-                if not self._union_stable(A, B) or self._gap_between(S, L):
+                if not self._union_stable(A, B) or self._seen_apart(S, L) or self._gap_between(S, L):
                     continue
                 best = (score, L.id, S.id, near, foot, cover)
             if best is None:
