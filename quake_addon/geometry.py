@@ -254,10 +254,28 @@ def polygon_iou(a, b, *, resolution: float | None = None) -> float:
 
 
 def convex_hull_2d(points) -> np.ndarray:
-    """Counter-clockwise convex hull ``(H, 2)`` of 2-D points (Andrew's monotone chain)."""
+    """Counter-clockwise convex hull ``(H, 2)`` of 2-D points (Andrew's monotone chain), starting at
+    the lowest point in (x, y) order.
+
+    The points strictly inside the polygon of the extreme points in eight directions are dropped
+    first (Akl-Toussaint: they cannot be hull vertices, and the chain's Python loop then sees the
+    few near the outline; the result is the same)."""
     p = np.unique(np.asarray(points, dtype=np.float64), axis=0)
     if len(p) < 3:
         return p
+    if len(p) > 32:
+        x, y = p[:, 0], p[:, 1]
+        ext = np.unique([int(np.argmin(x)), int(np.argmin(x + y)), int(np.argmin(y)), int(np.argmax(x - y)),
+                         int(np.argmax(x)), int(np.argmax(x + y)), int(np.argmax(y)), int(np.argmin(x - y))])
+        c = p[ext].mean(axis=0)
+        oct_ = p[ext[np.argsort(np.arctan2(p[ext, 1] - c[1], p[ext, 0] - c[0]), kind="stable")]]
+        if len(oct_) >= 3:
+            inside = np.ones(len(p), dtype=bool)
+            scale = float(np.max(np.abs(p))) + 1.0
+            for a, b in zip(oct_, np.roll(oct_, -1, axis=0)):
+                cross = (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0])
+                inside &= cross > 1e-9 * scale * scale
+            p = p[~inside]
 
     def half(seq):
         out: list = []

@@ -740,15 +740,12 @@ class _Linker:
             h_other = [self.contacts[p][q][2] for p in small.members for q in self.contacts[p]
                        if q not in bigm and self.contacts[p][q][3] == "surface"]
             # or on the edge of a board no scan saw from above, which big stands on too
-            h_other += self._common_rest(small, big)
+            h_other += self._common_rest(small, big, off_floor=True)
             tol = self.p.edge_below_m + self.p.edge_above_m
             if h_other and all(min(abs(h - o) for o in h_other) <= tol for h in h_big):
                 kinds = set()
-        if kinds:
-            pts, _ = self._support(small.members, {small.id}, small.floor_hull, small.n_floor, small.wall_hull,
-                                   stable=set())
-            if self._stable(small.com, pts, small.footprint)[0]:
-                kinds = set()
+        if kinds and self._floor_holds(small):
+            kinds = set()
         self._rests_cache[ck] = frozenset(kinds)
         return kinds
 
@@ -870,9 +867,17 @@ class _Linker:
                     out.setdefault(o, []).append(zs)
         return out
 
-    def _common_rest(self, S: _Cluster, L: _Cluster) -> list[float]:
+    def _floor_holds(self, C: _Cluster) -> bool:
+        """Whether C is stable on the floor (and walls) alone."""
+        pts, _ = self._support(C.members, {C.id}, C.floor_hull, C.n_floor, C.wall_hull, stable=set())
+        return bool(self._stable(C.com, pts, C.footprint)[0])
+
+    def _common_rest(self, S: _Cluster, L: _Cluster, off_floor: bool = False) -> list[float]:
         """The heights at which S rests on a third stable cluster that L rests on at the same
-        height (within ``edge_below_m`` + ``edge_above_m``)."""
+        height (within ``edge_below_m`` + ``edge_above_m``); none when ``off_floor`` and the floor
+        holds L (a bookshelf touching another view of itself at a board does not stand on it)."""
+        if off_floor and self._floor_holds(L):
+            return []
         hs, hl = self._rest_heights(S, L), self._rest_heights(L, S)
         tol = self.p.edge_below_m + self.p.edge_above_m
         return [a for o in hs if o in hl for a in hs[o] if min(abs(a - b) for b in hl[o]) <= tol]
