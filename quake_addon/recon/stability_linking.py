@@ -110,8 +110,8 @@ view), is cut from its patch and given to the other.
 
 except when S rests on L (contacts of (b) or (c) on L's patches, and the floor alone does not
 hold S; edge contacts alone, at the height of a surface of a third cluster that S rests on too, or
-of a third cluster both rest on at that height, are standing beside L on it, not on L: two views of
-one box on a counter, or on a cabinet whose top no scan saw): then only a
+of a third cluster that both rest on at that height (L not held by the floor), are standing beside
+L on it, not on L: two views of one box on a counter, or on a cabinet whose top no scan saw): then only a
 *view* with at least ``fuse_view`` of S near L fuses (the same books seen
 again), so a vase on a desk, which some scan saw joined to the desk top, is not swallowed by the
 desk.  Voxel overlap, not distance: distinct objects that touch (a chair at a desk, a box beside a
