@@ -227,6 +227,57 @@ def test_objects_resting_on_a_surface_are_cut_from_it_and_linked_onto_it():
     assert is_stable(box_obj.points, [desk_obj], ROOM) and not is_stable(box_obj.points, [], ROOM)
 
 
+def _figure_view(origin, centre=(1.3, 1.3), radius=0.03, z0=0.72, height=0.2, step=0.015):
+    """The half of a 6 cm x 20 cm figure (a cylinder) that faces ``origin``, sampled as sparsely
+    as a scan 1.5 m away does (under 100 points above the resting cut), normals outwards, and the
+    mixed-pixel veil trailing 2-12 cm behind each silhouette edge along the rays (normals across
+    the rays)."""
+    o = np.asarray(origin, float)
+    toward = np.arctan2(o[1] - centre[1], o[0] - centre[0])
+    angles = toward + np.arange(-np.pi / 2 + step / radius / 2, np.pi / 2, step / radius)
+    zs = np.arange(z0 + step / 2, z0 + height, step)
+    a, z = np.meshgrid(angles, zs)
+    n = np.column_stack([np.cos(a.ravel()), np.sin(a.ravel()), np.zeros(a.size)])
+    pts = np.column_stack([centre[0] + radius * n[:, 0], centre[1] + radius * n[:, 1], z.ravel()])
+    veil, vn = [], []
+    for edge in (angles[0], angles[-1]):
+        e = np.array([centre[0] + radius * np.cos(edge), centre[1] + radius * np.sin(edge)])
+        ray = e - o[:2]
+        ray /= np.linalg.norm(ray)
+        for zz in zs[::3]:
+            for d in (0.02, 0.05, 0.08, 0.12):
+                veil.append([e[0] + d * ray[0], e[1] + d * ray[1], zz])
+                vn.append([-ray[1], ray[0], 0.0])
+    return np.vstack([pts, veil]), np.vstack([n, vn])
+
+
+def test_a_small_figure_seen_from_two_spots_is_an_object_and_from_one_is_not():
+    # a figure on a desk gives fewer than 100 points in every scan (the bedroom's and the office's
+    # figures): kept as a small patch where it rests on a surface, without its veil; two scans
+    # that saw it at the same place make it an object standing on the desk, one scan does not
+    room, rn = _room_shell()
+    desk, dn = _desk(x0=1.0, y0=1.0)
+    views = {}
+    for scan, origin in (("a", (1.3, 0.2, 1.0)), ("b", (0.2, 1.4, 1.0))):
+        fig, fn = _figure_view(origin)
+        views[scan] = extract_patches(np.vstack([room, desk, fig]), np.vstack([rn, dn, fn]), None, ROOM, HEIGHT,
+                                      scan=scan, origin=np.array(origin))
+        small = [q for q in views[scan] if q.small]
+        assert len(views[scan]) == 2 and len(small) == 1 and 15 <= len(small[0].points) < 100
+        d = np.linalg.norm(small[0].points[:, :2] - (1.3, 1.3), axis=1)
+        assert d.max() < 0.035 and small[0].points[:, 2].min() > 0.75      # the figure, not its veil
+        off = extract_patches(np.vstack([room, desk, fig]), np.vstack([rn, dn, fn]), None, ROOM, HEIGHT,
+                              PatchParams(small_min_points=0), scan=scan, origin=np.array(origin))
+        assert len(off) == 1                                # the thesis' 100-point rule alone
+    res = link_patches(views["a"] + views["b"], ROOM, HEIGHT)
+    assert len(res.objects) == 2 and res.metrics["small_unconfirmed"] == 0
+    desk_obj, fig_obj = sorted(res.objects, key=lambda o: -len(o.points))
+    assert fig_obj.support == desk_obj.id and {k[0] for k in fig_obj.patches} == {"a", "b"}
+    assert fig_obj.support_height == pytest.approx(0.72, abs=0.01)
+    one = link_patches(views["a"], ROOM, HEIGHT)
+    assert len(one.objects) == 1 and one.metrics["small_unconfirmed"] == 1
+
+
 def _shelf_with_box(step=0.01):
     """A 0.9 x 0.4 m open shelf (posts at the corners, boards at 0.10-0.12 and 0.66-0.68) with a
     0.4 x 0.3 x 0.3 m box on its lower board; the board is seen only left and right of the box

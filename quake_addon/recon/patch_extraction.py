@@ -85,6 +85,14 @@ Beyond the thesis (``PatchParams.thesis()`` switches all of it off):
   them; a cluster whose side points' azimuths (modulo 90 degrees) below and above one height are
   each concentrated and differ by ``seam_min_deg`` or more is cut there (like a gap in plan, along
   z), and the two patches are marked as seen apart (``Patch.apart``: no fusion joins them again).
+- **Small things on surfaces** (``small_min_points``): a figure on a desk, 6 cm wide, gives fewer
+  than ``min_points`` points in every scan, and the 100-point rule would drop it with the noise.
+  Clusters of ``small_min_points`` or more that rest on a surface (``small_rest_fraction`` of their
+  points cut from one) are kept as small patches (``Patch.small``), without their points seen
+  more than arccos(``small_view_cos``) off their ray (the mixed-pixel veil that trails behind a
+  thin thing lies along the rays); stability linking keeps those another scan saw at the same
+  place (:func:`~.stability_linking.confirm_small_patches`): noise does not come back from
+  another spot.
 - ``min_view_cos`` (0: off): inside points whose normal is more than arccos(min_view_cos) from
   their viewing ray are dropped (mixed-pixel veils that bridge neighbouring objects lie along the
   rays; real surfaces seen at grazing angles go with them).
@@ -98,7 +106,8 @@ True, ``surface_normal_cos`` = 0.94, ``surface_tolerance_m`` = 0.05, ``surface_m
 ``rest_pass_below_m`` = 0.04, ``rest_pass_depth_m`` = 0.15, ``rest_pass_xy_m`` = 0.02, ``cut_above_undersides``
 = True, ``board_thickness_m`` = 0.01, ``seam_min_deg`` = 8, ``seam_side_max_nz`` = 0.3,
 ``seam_min_concentration`` = 0.7, ``seam_min_side_points`` = 50, ``seam_min_height_m`` = 0.05,
-``seam_min_part_points`` = 300.
+``seam_min_part_points`` = 300, ``small_min_points`` = 15, ``small_view_cos`` = 0.3,
+``small_rest_fraction`` = 0.9.
 """
 from __future__ import annotations
 
@@ -170,6 +179,9 @@ class PatchParams:
     seam_min_side_points: int = 50
     seam_min_height_m: float = 0.05
     seam_min_part_points: int = 300
+    small_min_points: int = 15
+    small_view_cos: float = 0.3
+    small_rest_fraction: float = 0.9
     view_az_deg: float = 1.0
     view_el_deg: float = 0.5
     density_range_m: float = 0.0
@@ -179,7 +191,7 @@ class PatchParams:
         """The thesis' method: 15 cm from the whole boundary, no cut between resting objects, no
         grazing filter."""
         return cls(wall_boundary_m=None, floor_boundary_m=None, separate_resting=False, cut_above_undersides=False,
-                   seam_min_deg=0.0)
+                   seam_min_deg=0.0, small_min_points=0)
 
 
 @dataclasses.dataclass
@@ -274,6 +286,9 @@ class Patch:
     view: ScanView | None = None       # what the scan saw (shared by the scan's patches)
     # the keys of patches of the same scan cut from this one at a yaw seam (:func:`yaw_seam`)
     apart: set = dataclasses.field(default_factory=set)
+    # fewer than ``min_points`` points: a small thing resting on a surface, kept only where another
+    # scan saw it too (:func:`~.stability_linking.confirm_small_patches`)
+    small: bool = False
 
     @property
     def key(self) -> tuple[str, int]:
@@ -747,6 +762,13 @@ class _RestingCut:
                     break
         return bad
 
+    def resting(self) -> np.ndarray:
+        """Which points rest on a surface or a board seen from below (after the first call)."""
+        out = np.zeros(len(self.points), dtype=bool)
+        for above, _ in self.masks or ():
+            out |= above
+        return out
+
     def __call__(self, pairs: np.ndarray) -> np.ndarray:
         if self.masks is None:
             self._prepare(pairs)
@@ -898,6 +920,31 @@ def _split_at_seams(points: np.ndarray, normals: np.ndarray, lab: np.ndarray, pa
     return res, cuts
 
 
+def _small_resting(points: np.ndarray, normals: np.ndarray, small_lab: np.ndarray, resting: np.ndarray, origin,
+                   params: PatchParams) -> list[np.ndarray]:
+    """The clusters under ``min_points`` that are small things standing on a surface: at least
+    ``small_rest_fraction`` of their points rest on one (``resting``), and of those, the points
+    seen at least ``small_view_cos`` face-on (the mixed-pixel veil trailing behind a figure lies
+    along the rays), ``small_min_points`` or more.  Each as the indices of its points."""
+    out = []
+    cos = None
+    if origin is not None and params.small_view_cos > 0:
+        ray = points - np.asarray(origin, dtype=np.float64).reshape(1, 3)
+        cos = np.abs(np.einsum("ij,ij->i", ray, normals.astype(np.float64))) / \
+            np.maximum(np.linalg.norm(ray, axis=1), 1e-9)
+    order = np.argsort(small_lab, kind="stable")
+    bounds = np.searchsorted(small_lab[order], np.arange(int(small_lab.max()) + 2))
+    for k in range(int(small_lab.max()) + 1):
+        sel = order[bounds[k]:bounds[k + 1]]
+        if len(sel) == 0 or np.mean(resting[sel]) < params.small_rest_fraction:
+            continue
+        if cos is not None:
+            sel = sel[cos[sel] >= params.small_view_cos]
+        if len(sel) >= params.small_min_points:
+            out.append(np.sort(sel))
+    return out
+
+
 # ------------------------------------------------------------------------------------- patches
 def extract_patches(points, normals, colours, frame_polygon, height: float, params: PatchParams = PatchParams(),
                     *, scan: str = "", origin=None, sensor=None, blind=None,
@@ -941,17 +988,27 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
                             params.tolerance_m, params.range_max_m)
         if params.density_range_m > 0:
             weights = (rng / params.density_range_m) ** 2
+    # small things resting on a surface are kept apart from the outliers (fewer than min_points):
+    # one clustering down to small_min_points; its clusters of min_points or more are the patches
+    # (the same labels a clustering with min_points gives: labels are ordered by size)
+    keep_small = params.small_min_points > 0 and weights is None and cut is not None
+
     def cluster(keep_pairs):
-        return euclidean_clusters(ip, params.tolerance_m, params.min_points, keep_pairs=keep_pairs, radii=radii,
-                                  normals=inrm, normal_cos=params.range_normal_cos, coplanar=params.range_coplanar,
-                                  weights=weights)
-    lab = cluster(cut)
+        lab = euclidean_clusters(ip, params.tolerance_m, params.small_min_points if keep_small else params.min_points,
+                                 keep_pairs=keep_pairs, radii=radii, normals=inrm, normal_cos=params.range_normal_cos,
+                                 coplanar=params.range_coplanar, weights=weights)
+        if not keep_small:
+            return lab, lab[:0]
+        sizes = np.bincount(lab[lab >= 0])
+        n_big = int(np.count_nonzero(sizes >= params.min_points))
+        return np.where(lab < n_big, lab, -1), np.where(lab >= n_big, lab - n_big, -1)
+    lab, small_lab = cluster(cut)
     bad = cut.structural_undersides(lab, under_members) if undersides else set()
     if bad:
         undersides = [u for k, u in enumerate(undersides) if k not in bad]
         under_members = [m for k, m in enumerate(under_members) if k not in bad]
         cut = _RestingCut(ip, surfaces, members, params, undersides) if surfaces or undersides else None
-        lab = cluster(cut)
+        lab, small_lab = cluster(cut)
     def recluster(sel, axis, at):                      # the clusters of ``sel`` cut by the plane x[axis] = at
         def keep(pr):
             ok = (ip[sel[pr[:, 0]], axis] - at) * (ip[sel[pr[:, 1]], axis] - at) >= 0
@@ -974,6 +1031,13 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
                              colours=None if colours is None else np.asarray(colours)[g],
                              origin=None if origin is None else np.asarray(origin, dtype=np.float64).reshape(3),
                              blind=None if blind is None else np.asarray(blind, dtype=bool)[g]))
+    if len(small_lab) and small_lab.max() >= 0:
+        for sel in _small_resting(ip, inrm, small_lab, cut.resting(), origin, params):
+            g = idx[sel]
+            patches.append(Patch(scan=scan, index=len(patches), points=pts[g], normals=nrm[g],
+                                 colours=None if colours is None else np.asarray(colours)[g],
+                                 origin=None if origin is None else np.asarray(origin, dtype=np.float64).reshape(3),
+                                 blind=None if blind is None else np.asarray(blind, dtype=bool)[g], small=True))
     for below, above in seams:                          # what a seam cut apart stays apart
         for a in set(lab[below].tolist()) - {-1}:
             for b in set(lab[above].tolist()) - {-1}:

@@ -81,6 +81,15 @@ far side the resting view did not see), become a patch of their own when they co
 ``view_split_cover`` of its voxels.
 Without it, one joined view makes fusion swallow the box into the shelf.
 
+**Small things** (beyond the thesis, :func:`confirm_small_patches`, before the view splits): the
+small patches of patch extraction (a figure on a desk, under the 100-point minimum in every scan)
+are kept where other scans saw them too (``small_confirm`` of the points of one within
+``small_confirm_m`` of another's, ``small_min_scans`` scans, ``small_min_total`` points in all),
+and each such group starts as one cluster; a small patch touches its surface with its points up to
+``small_contact_m`` above it (patch extraction cut it ``rest_gap_m`` above the surface).  A cluster
+of small patches only is within ``fuse_near_m`` of most things around it (the books beside a
+figure): its *view* share counts its voxels within ``small_near_m`` of the other's.
+
 **Fusion** (beyond the thesis): Algorithm 1 never joins two stable clusters, yet one object seen
 from several spots usually gives a stable cluster per spot (a desk with its legs from each side),
 and linking alone reports each.  Two stable clusters S (the smaller, by voxels) and L are fused,
@@ -138,7 +147,8 @@ Parameters (:class:`LinkParams`): ``voxel_m`` = 0.02, ``floor_gap_m`` = 0.03 (mu
 ``fuse_footprint`` = 0.6, ``fuse_view`` = 0.8, ``fuse_cover`` = 0.8, ``cover_cell_m`` = 0.05,
 ``surface_same_dz_m`` = 0.02, ``gap_ratio`` = 0.2, ``gap_side`` = 0.85, ``fuse`` = True, ``blind_support`` = True, ``fuse_hidden`` = 0.8,
 ``view_split`` = True, ``view_split_grow_m`` = 0.02, ``view_split_cover`` = 0.5, ``view_split_min_points``
-= 50, ``view_split_below`` = 0.1.  :meth:`LinkParams.thesis` is Algorithm 1 as printed.
+= 50, ``view_split_below`` = 0.1, ``small_confirm_m`` = 0.03, ``small_confirm`` = 0.3, ``small_min_scans`` = 2,
+``small_min_total`` = 50, ``small_contact_m`` = 0.07, ``small_near_m`` = 0.01.  :meth:`LinkParams.thesis` is Algorithm 1 as printed.
 """
 from __future__ import annotations
 
@@ -153,7 +163,7 @@ from ..geometry import (convex_hull_2d, distance_to_edges, distance_to_polygon, 
 from .object_mesh import footprint_rectangle
 from .patch_extraction import Patch, PatchParams, Surface, euclidean_clusters, valleys_of_histogram
 
-__all__ = ["LinkParams", "LinkedObject", "LinkResult", "centre_of_mass", "support_polygon", "is_stable",
+__all__ = ["LinkParams", "confirm_small_patches", "LinkedObject", "LinkResult", "centre_of_mass", "support_polygon", "is_stable",
            "split_by_views", "link_patches"]
 
 _BIAS = 1 << 20
@@ -205,6 +215,12 @@ class LinkParams:
     view_split_cover: float = 0.5
     view_split_min_points: int = 50
     view_split_below: float = 0.1
+    small_confirm_m: float = 0.03
+    small_confirm: float = 0.3
+    small_min_scans: int = 2
+    small_min_total: int = 50
+    small_contact_m: float = 0.07
+    small_near_m: float = 0.01
 
     @classmethod
     def thesis(cls, floor_gap_m: float = 0.15) -> "LinkParams":
@@ -501,17 +517,23 @@ class _Linker:
         # contacts: patch p rests on a surface of patch q (q != p): (hull, count, surface height)
         self.contacts: list[dict[int, tuple]] = [dict() for _ in range(n)]
         self.rests_on_me: list[set[int]] = [set() for _ in range(n)]
+        # a small patch starts where patch extraction cut it from its surface (rest_gap_m above it):
+        # its contact band reaches small_contact_m
+        small_params = dataclasses.replace(params, surface_above_m=max(params.surface_above_m, params.small_contact_m))
         for q, pq in enumerate(self.patches):
             for s in pq.surfaces:
                 slo, shi = s.polygon.min(axis=0), s.polygon.max(axis=0)
-                zlo, zhi = s.height - params.surface_below_m, s.height + params.surface_above_m
+                zlo, zhi = s.height - params.surface_below_m, s.height + small_params.surface_above_m
                 cand = np.flatnonzero((self.lo[:, 2] <= zhi) & (self.hi[:, 2] >= zlo) &
                                       np.all(self.lo[:, :2] <= shi, axis=1) & np.all(self.hi[:, :2] >= slo, axis=1))
                 for p in cand:
                     if p == q:
                         continue
                     pp = self.patches[p]
-                    c = _surface_contacts(np.asarray(pp.points, dtype=np.float64), s, params)
+                    if not pp.small and self.lo[p, 2] > s.height + params.surface_above_m:
+                        continue
+                    c = _surface_contacts(np.asarray(pp.points, dtype=np.float64), s,
+                                          small_params if pp.small else params)
                     if len(c) < params.min_contact_points:
                         continue
                     prev = self.contacts[p].get(q)
@@ -648,8 +670,9 @@ class _Linker:
                         nxt.update(int(self.owner[x]) for x in self.rests_on_me[p])
             todo = sorted(nxt - self.stable)
 
-    def _merge(self, a: int, b: int, kind: str, cost: float, **extra):
-        """Cluster b into cluster a (a keeps its id; the result is stable)."""
+    def _merge(self, a: int, b: int, kind: str, cost: float, stable: bool = True, **extra):
+        """Cluster b into cluster a (a keeps its id; the result is stable, or when not ``stable``
+        is tested)."""
         A, B = self.clusters[a], self.clusters.pop(b)
         A.keys, A.com, A.floor_hull, A.n_floor, A.wall_hull, A.footprint = self._union(A, B)
         A.members = A.members + B.members
@@ -666,6 +689,11 @@ class _Linker:
             self.dist[k] = min(self.dist.get(k, np.inf), d)
         self.actions.append({"kind": kind, "into": a, "from": b, "cost": round(float(cost), 5),
                              "patches": [self.patches[i].key for i in B.members], **extra})
+        if not stable:
+            self.stable.discard(a)
+            self._propagate({a})
+            if a not in self.stable:
+                return
         self.stable.add(a)
         seeds = set()
         for p in A.members:
@@ -759,7 +787,10 @@ class _Linker:
             ltree, lpts, lfoot, (lkeys, ltop) = self._tree(L.id)
             near = foot = 0.0
             if touching:
-                dd, _ = ltree.query(spts, k=1, distance_upper_bound=self.p.fuse_near_m)
+                # a small thing is within fuse_near_m of all that stands around it: it is another
+                # view of L only where L's voxels are its own (small_near_m)
+                small = all(self.patches[m].small for m in S.members)
+                dd, _ = ltree.query(spts, k=1, distance_upper_bound=self.p.small_near_m if small else self.p.fuse_near_m)
                 near = float(np.mean(np.isfinite(dd)))
                 foot = max(float(np.mean(points_in_polygon(spts[:, :2], lfoot))) if len(lfoot) >= 3 else 0.0,
                            float(np.mean(points_in_polygon(lpts[:, :2], sfoot))) if len(sfoot) >= 3 else 0.0)
@@ -1268,6 +1299,50 @@ def _split_patch(P: Patch, inside: np.ndarray, index: int) -> tuple[Patch, Patch
     return rest, part
 
 
+def confirm_small_patches(patches: Sequence[Patch], params: LinkParams = LinkParams()) -> tuple[list[Patch], list]:
+    """Keep the small patches (``Patch.small``: a figure on a desk, under the per-scan 100-point
+    minimum in every scan) that other scans saw too: small patches of different scans are joined
+    when ``small_confirm`` of either one's points lie within ``small_confirm_m`` of the other's;
+    a group is kept when it spans ``small_min_scans`` scans and holds ``small_min_total`` points
+    (noise, and the veil behind a thing, does not come back from another spot at the same place).
+    Returns (the patches kept, the groups kept as lists of keys, the keys of the small patches
+    dropped)."""
+    from scipy.spatial import cKDTree
+    small = [k for k, p in enumerate(patches) if p.small]
+    if not small:
+        return list(patches), [], []
+    trees = {k: cKDTree(patches[k].points) for k in small}
+    lo = {k: patches[k].points.min(axis=0) for k in small}
+    hi = {k: patches[k].points.max(axis=0) for k in small}
+    parent = {k: k for k in small}
+
+    def root(k):
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+    r = float(params.small_confirm_m)
+    for i, a in enumerate(small):
+        for b in small[i + 1:]:
+            if patches[a].scan == patches[b].scan or np.any(lo[a] > hi[b] + r) or np.any(lo[b] > hi[a] + r):
+                continue
+            near_a = np.mean(trees[b].query(patches[a].points, k=1, distance_upper_bound=r)[0] <= r)
+            near_b = np.mean(trees[a].query(patches[b].points, k=1, distance_upper_bound=r)[0] <= r)
+            if max(near_a, near_b) >= params.small_confirm:
+                parent[root(a)] = root(b)
+    groups: dict[int, list[int]] = {}
+    for k in small:
+        groups.setdefault(root(k), []).append(k)
+    keep, kept_groups = set(), []
+    for g in groups.values():
+        if len({patches[k].scan for k in g}) >= params.small_min_scans and \
+                sum(len(patches[k].points) for k in g) >= params.small_min_total:
+            keep.update(g)
+            kept_groups.append(sorted(patches[k].key for k in g))
+    kept = [p for k, p in enumerate(patches) if not p.small or k in keep]
+    return kept, sorted(kept_groups), sorted(patches[k].key for k in small if k not in keep)
+
+
 def link_patches(patches: Sequence[Patch], frame_polygon, height: float, params: LinkParams = LinkParams(),
                  progress=None) -> LinkResult:
     """Algorithm 1 with the extensions of the module docstring on the patches of all scans (room
@@ -1276,9 +1351,17 @@ def link_patches(patches: Sequence[Patch], frame_polygon, height: float, params:
 
     Objects are numbered ``object_00`` ... by decreasing size (occupied voxels)."""
     t0 = time.perf_counter()
+    patches, small_groups, small_dropped = confirm_small_patches(patches, params)
     n_in = len(patches)
     patches = split_by_views(patches, params)
     L = _Linker(patches, frame_polygon, height, params)
+    index = {p.key: i for i, p in enumerate(L.patches)}
+    for g in small_groups:                  # one small thing's views from several spots: one cluster
+        first = [index[k] for k in g if k in index]
+        for m in first[1:]:
+            a, b = int(L.owner[first[0]]), int(L.owner[m])
+            if a != b:
+                L._merge(a, b, "small", 0.0, stable=False)
     t_prep = time.perf_counter() - t0
     L._propagate()
     initially_stable = len(L.stable)
@@ -1307,8 +1390,11 @@ def link_patches(patches: Sequence[Patch], frame_polygon, height: float, params:
             support="floor" if main is None else ids[main], supports=[ids[o] for o in partners],
             support_height=h, centre_of_mass=np.asarray(C.com, dtype=np.float64), support_polygon=hull,
             surfaces=[s for p in ps for s in p.surfaces], patch_points=[len(p.points) for p in ps]))
-    dropped = sorted(L.patches[i].key for c in L.clusters if c not in sup for i in L.clusters[c].members)
+    dropped = sorted([L.patches[i].key for c in L.clusters if c not in sup for i in L.clusters[c].members]
+                     + small_dropped)
     metrics = {"patches": len(L.patches), "view_splits": len(L.patches) - n_in, "initially_stable": initially_stable,
+               "small_patches": sum(p.small for p in L.patches) + len(small_dropped),
+               "small_unconfirmed": len(small_dropped),
                "links": links, "fusions": fusions, "gap_cuts": gap_cuts,
                "rounds": rounds, "objects": len(out), "dropped_patches": len(dropped),
                "unsupported_at_the_end": len(L.stable) - len(sup), "stability_evaluations": L.evaluations,
