@@ -184,34 +184,58 @@ def polygon_area(points) -> float:
     return abs(polygon_signed_area(points))
 
 
+#: points x edges up to which one broadcast over all edges beats a loop over them
+_BROADCAST = 1 << 20
+
+
 def points_in_polygon(points, polygon) -> np.ndarray:
     """Even-odd rule: which of the ``(N, 2)`` points lie inside the ``(K, 2)`` polygon (any orientation).
 
-    Vectorised over points, one pass per edge (memory O(N), not O(N K)).
+    Only the points inside the polygon's bounding box are tested; those against every edge at
+    once (N x K booleans) when that is small, else one pass per edge (memory O(N), not O(N K)).
     """
     pts = np.asarray(points, dtype=np.float64)
     poly = np.asarray(polygon, dtype=np.float64)
     x, y = pts[..., 0], pts[..., 1]
     inside = np.zeros(x.shape, dtype=bool)
-    n = len(poly)
-    for i in range(n):
-        (x1, y1), (x2, y2) = poly[i], poly[(i + 1) % n]
-        if y1 == y2:
-            continue
-        cond = (y1 > y) != (y2 > y)
-        xc = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
-        inside ^= cond & (x < xc)
+    if len(poly) == 0 or x.size == 0:
+        return inside
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    box = (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
+    if not box.any():
+        return inside
+    bx, by = x[box], y[box]
+    a, b = poly, np.roll(poly, -1, axis=0)
+    a, b = a[a[:, 1] != b[:, 1]], b[a[:, 1] != b[:, 1]]          # horizontal edges cross nothing
+    if len(a) * bx.size <= _BROADCAST:
+        x1, y1, x2, y2 = a[:, 0, None], a[:, 1, None], b[:, 0, None], b[:, 1, None]
+        cross = ((y1 > by) != (y2 > by)) & (bx < x1 + (by - y1) * (x2 - x1) / (y2 - y1))
+        res = np.bitwise_xor.reduce(cross, axis=0)
+    else:
+        res = np.zeros(bx.shape, dtype=bool)
+        for (x1, y1), (x2, y2) in zip(a, b):
+            res ^= ((y1 > by) != (y2 > by)) & (bx < x1 + (by - y1) * (x2 - x1) / (y2 - y1))
+    inside[box] = res
     return inside
 
 
 def distance_to_edges(points, polygon) -> np.ndarray:
-    """Distance from ``(N, 2)`` points to the closed polygon's boundary."""
+    """Distance from ``(N, 2)`` points to the closed polygon's boundary (every edge at once when
+    N x K is small, else one pass per edge)."""
     pts = np.asarray(points, dtype=np.float64)
     poly = np.asarray(polygon, dtype=np.float64)
     best = np.full(len(pts), np.inf)
     n = len(poly)
-    for i in range(n):
-        a, b = poly[i], poly[(i + 1) % n]
+    if n == 0 or len(pts) == 0:
+        return best
+    A, B = poly, np.roll(poly, -1, axis=0)
+    if n * len(pts) <= _BROADCAST:
+        ax, ay = pts[None, :, 0] - A[:, 0, None], pts[None, :, 1] - A[:, 1, None]
+        bx, by = (B - A)[:, 0, None], (B - A)[:, 1, None]
+        t = np.clip((ax * bx + ay * by) / np.maximum(bx * bx + by * by, 1e-300), 0.0, 1.0)
+        dx, dy = ax - t * bx, ay - t * by
+        return np.min(np.sqrt(dx * dx + dy * dy), axis=0)
+    for a, b in zip(A, B):
         ab = b - a
         ap = pts - a
         t = np.clip((ap @ ab) / max(float(ab @ ab), 1e-300), 0.0, 1.0)
