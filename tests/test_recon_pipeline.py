@@ -216,6 +216,26 @@ def test_lights_and_shell_made_in_a_second_process_are_the_serial_ones(tiny3, re
         timeless(json.loads((recon[0] / "recon" / "lights.json").read_text()))
 
 
+def test_patches_made_in_worker_processes_are_the_serial_ones(tiny3, recon):
+    import quake_addon.recon.pipeline as pipeline
+    from quake_addon.recon.inputs import load_scan_inputs
+    from quake_addon.recon.room_frame import RoomFrame
+    from quake_addon.recon.scan_alignment import AlignmentResult
+    align = AlignmentResult.from_dict(json.loads((recon[0] / "recon" / "align.json").read_text())["result"])
+    frame = RoomFrame.from_dict(json.loads((recon[0] / "recon" / "frame.json").read_text())["result"])
+    scans = load_scan_inputs([tiny3[1]])
+    poses = [frame.room_from_aligned @ W for W in align.poses]
+    lines = []
+    apart = pipeline._scan_patches_of(scans, poses, frame, ReconParams(), lines.append)
+    here = pipeline._scan_patches_of(scans, poses, frame, ReconParams(second_process=False), lambda _: None)
+    assert not any("failed" in line for line in lines) and len(lines) == len(scans)
+    assert [len(a) for a in apart] == [len(h) for h in here] and sum(map(len, here)) > 0
+    for a, h in zip((p for f in apart for p in f), (p for f in here for p in f)):
+        assert a.key == h.key and a.small == h.small and a.apart == h.apart
+        assert np.array_equal(a.points, h.points) and np.array_equal(a.normals, h.normals)
+        assert [s.height for s in a.surfaces] == [s.height for s in h.surfaces]
+
+
 def test_a_second_process_that_breaks_leaves_the_shell_to_this_one(tiny3, recon, tmp_path, monkeypatch):
     import concurrent.futures
     from concurrent.futures import Future
@@ -254,7 +274,8 @@ def test_an_error_in_the_objects_stage_stops_the_second_process(tiny3, recon, tm
     def broken(*args, **kwargs):
         raise ReconError("objects: a broken patch")
 
-    monkeypatch.setattr(pipeline, "_objects_stage", broken)
+    # linking fails: the patches are made (in worker processes), the lights and shell have started
+    monkeypatch.setattr(pipeline, "link_patches", broken)
     out = tmp_path / "scene"
     shutil.copytree(recon[0], out)
     for stage in ("lights", "shell", "objects"):
@@ -263,6 +284,7 @@ def test_an_error_in_the_objects_stage_stops_the_second_process(tiny3, recon, tm
     with pytest.raises(ReconError, match="broken patch"):
         reconstruct([tiny3[1]], out, progress=lines.append)
     assert any("in a second process" in line for line in lines)
+    assert sum(line.startswith("patches: ") for line in lines) == 3
     assert not multiprocessing.active_children()            # not left running to the end of its work
     assert not (out / "recon" / "shell.json").exists()
 

@@ -82,9 +82,10 @@ class ReconParams:
     measure them; the defaults are those of the virtual rooms' floors); ``collider_thickness_m``:
     thickness of the wall, floor and ceiling slabs (thick enough that nothing tunnels through).
     ``merged_sample_m``: the merged cloud's averaging grid (frame extraction, plots, PLY).
-    ``second_process``: detect the lights and texture the shell in a second process while this
-    one makes the objects (the same result; :class:`_RoomStagesJob`), from
-    ``second_process_min_scans`` scans on (starting the process and reading the scans again eats
+    ``second_process``: extract the scans' patches in two worker processes, then detect the
+    lights and texture the shell in a second process while this one links the patches and makes
+    the objects' models (the same result; :func:`_scan_patches_of`, :class:`_RoomStagesJob`),
+    from ``second_process_min_scans`` scans on (starting a process and handing it the scans eats
     what a room of two scans would gain) and on a machine of two cores or more.
     """
 
@@ -209,18 +210,57 @@ def _write_scene(out: Path, scans: Sequence[ScanInput], align: AlignmentResult, 
     return scene
 
 
+def _scan_patches_of(scans, poses, frame: RoomFrame, params: ReconParams, say) -> list[list]:
+    """Every scan's patches (3.3.5), in the scans' order.  Each scan's are its own business: in
+    two worker processes when ``params.second_process`` holds for these scans (spawned with one
+    thread per pool, the scans handed over without their cached panoramas), else here; when no
+    process can be had, or one dies, what is missing is done here (the same result either way)."""
+    t0 = time.perf_counter()
+    found: list = [None] * len(scans)
+
+    def done(k: int) -> None:
+        say(f"patches: {scans[k].name}: {len(found[k])} ({sum(f is not None for f in found)}/{len(scans)}, "
+            f"{time.perf_counter() - t0:.1f} s)")
+    if _use_second_process(params, len(scans)):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
+        pool = None
+        try:
+            pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
+            with _thread_environment(SECOND_PROCESS_THREADS):
+                futures = [pool.submit(scan_patches, dataclasses.replace(scan), np.asarray(T), frame.polygon,
+                                       frame.height, params.patches) for scan, T in zip(scans, poses)]
+            for k, fut in enumerate(futures):
+                found[k] = fut.result()
+                done(k)
+        except (OSError, BrokenProcessPool) as e:
+            say(f"patches: worker processes failed ({type(e).__name__}); the rest here")
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
+    for k, (scan, T) in enumerate(zip(scans, poses)):
+        if found[k] is None:
+            found[k] = scan_patches(scan, T, frame.polygon, frame.height, params.patches)
+            done(k)
+    return found
+
+
+def _use_second_process(params: ReconParams, n_scans: int) -> bool:
+    return bool(params.second_process and (os.cpu_count() or 1) >= 2 and n_scans >= params.second_process_min_scans)
+
+
 def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: ReconParams, say,
-                   background: np.ndarray) -> dict:
+                   background: np.ndarray, after_patches: Callable[[], None] | None = None) -> dict:
     """Thesis 3.3.5 (patches per scan), 3.3.6 (stable clusters of all scans' patches), 3.3.8 (mesh,
     texture, collider, mass per object), written into ``OBJECTS/<key>/`` (a new folder per result,
-    so the scene in place keeps its files until the new scene.json replaces it)."""
+    so the scene in place keeps its files until the new scene.json replaces it).  ``after_patches``
+    is called once the patches are made (the lights and shell start beside the rest)."""
     t0 = time.perf_counter()
-    patches = []
-    for k, (scan, T) in enumerate(zip(scans, poses)):
-        found = scan_patches(scan, T, frame.polygon, frame.height, params.patches)
-        patches.extend(found)
-        say(f"patches: {scan.name}: {len(found)} ({k + 1}/{len(scans)}, {time.perf_counter() - t0:.1f} s)")
+    patches = [p for found in _scan_patches_of(scans, poses, frame, params, say) for p in found]
     t_patches = time.perf_counter() - t0
+    if after_patches is not None:
+        after_patches()
     t1 = time.perf_counter()
     link = link_patches(patches, frame.polygon, frame.height, params.linking, progress=say)
     t_link = time.perf_counter() - t1
@@ -389,8 +429,10 @@ class _RoomStagesJob:
 
 
 def _objects(out: Path, frame: RoomFrame, params: ReconParams, align: AlignmentResult, scans, cache,
-             summary: dict, say, shown, k_frame: str, k_align: str) -> dict:
-    """The objects stage (3.3.5-3.3.8), reused when its key matches."""
+             summary: dict, say, shown, k_frame: str, k_align: str,
+             after_patches: Callable[[], None] | None = None) -> dict:
+    """The objects stage (3.3.5-3.3.8), reused when its key matches; ``after_patches`` is called
+    once the patches are made, or at once when the stage is reused."""
     t0 = time.perf_counter()
     k_obj = _key("objects", RECON_VERSION, dataclasses.asdict(params.patches), dataclasses.asdict(params.linking),
                  dataclasses.asdict(params.objects), dataclasses.asdict(params.seating), k_frame, k_align)
@@ -398,10 +440,12 @@ def _objects(out: Path, frame: RoomFrame, params: ReconParams, align: AlignmentR
     if cached is not None and (out / cached["folder"]).is_dir():
         objects = cached
         say(f"objects: unchanged, reusing {out / cached['folder']}")
+        if after_patches is not None:
+            after_patches()
     else:
         cached = None
         objects = _objects_stage(out, k_obj, scans, [frame.room_from_aligned @ W for W in align.poses],
-                                 frame, params, say, shown)
+                                 frame, params, say, shown, after_patches)
         cache.put("objects", k_obj, objects)
     summary["stages"]["objects"] = {"reused": cached is not None, "seconds": round(time.perf_counter() - t0, 3),
                                     "metrics": {"objects": len(objects["objects"]),
@@ -510,18 +554,24 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
                 summary["stages"]["shell"] = {"reused": True, "seconds": 0.0, "metrics": shell["metrics"]}
             else:
                 shell_params = params.shell
-        if light_params is not None or shell_params is not None:
-            beside = (params.second_process and (os.cpu_count() or 1) >= 2
-                      and len(scans) >= params.second_process_min_scans
-                      and STAGES.index(until) >= STAGES.index("objects"))
-            room_job = _RoomStagesJob(inputs, scans, [frame.room_from_aligned @ W for W in align.poses], frame,
-                                      light_params, shell_params, say, progress is not None, beside)
+        with_objects = frame is not None and STAGES.index(until) >= STAGES.index("objects")
+
+        def start_room_job():
+            nonlocal room_job
+            if light_params is not None or shell_params is not None:
+                beside = _use_second_process(params, len(scans)) and with_objects
+                room_job = _RoomStagesJob(inputs, scans, [frame.room_from_aligned @ W for W in align.poses], frame,
+                                          light_params, shell_params, say, progress is not None, beside)
 
         stage_metrics: dict = {}
         objects = None
         try:
-            if frame is not None and STAGES.index(until) >= STAGES.index("objects"):
-                objects = _objects(out, frame, params, align, scans, cache, summary, say, shown, k_frame, k_align)
+            if with_objects:
+                # the patches first, on both cores; then the lights and shell beside linking and models
+                objects = _objects(out, frame, params, align, scans, cache, summary, say, shown, k_frame, k_align,
+                                   after_patches=start_room_job)
+            else:
+                start_room_job()
         except BaseException:
             if room_job is not None:            # an error here: the lights and shell are not wanted
                 room_job.abandon()
