@@ -126,8 +126,8 @@ def bench_room(room: str, data: Path, say) -> dict:
     res["rest"] = rest_check(out, data / room / "rest")
     from quake_addon.recon.evaluation_shell import floor_furniture_colour
     fl = floor_furniture_colour(out, clouds, session / "room.json")
-    res["floor"] = {k: fl[k] for k in ("colour_raw", "colour_final", "colour_reference", "geometric_raw",
-                                       "geometric_kept", "free_texels")}
+    res["floor"] = {k: fl.get(k) for k in ("measurable", "reason", "colour_raw", "colour_final", "colour_reference",
+                                           "geometric_raw", "geometric_kept", "free_texels")}
     return res
 
 
@@ -217,8 +217,9 @@ def main(argv=None) -> int:
         print(f"{r['room']:<16} {o['found']:>2}/{o['true']:<2}  {o['iou0.25']['precision']:.2f}/{o['iou0.25']['recall']:.2f}"
               f"  {o['iou0.5']['precision']:.2f}/{o['iou0.5']['recall']:.2f}  fused {len(o['fused'])} split "
               f"{len(o['split'])}  rest {rest.get('rest_max_displacement_mm', float('nan')):.3f}  floor "
-              f"{100 * fl['colour_raw']:.1f} -> {100 * fl['colour_final']:.1f} % ({100 * fl['colour_reference']:.1f})  "
-              f"objects stage {r['seconds'].get('objects', 0):.1f} s")
+              + (f"{100 * fl['colour_raw']:.1f} -> {100 * fl['colour_final']:.1f} % ({100 * fl['colour_reference']:.1f})"
+                 if fl.get("measurable", True) else f"n/a ({fl.get('reason')})")
+              + f"  objects stage {r['seconds'].get('objects', 0):.1f} s")
     if "pcl_room_pair" in results:
         p = results["pcl_room_pair"]
         print(f"PCL room pair: fitness {p['fitness']:.3f}, rmse {100 * p['rmse_m']:.2f} cm; yaw {p['yaw_rad']:.4f} rad "

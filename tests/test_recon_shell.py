@@ -11,6 +11,7 @@ reproduction noise and closer to some furniture material (:func:`furniture_colou
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -220,6 +221,15 @@ def test_floor_under_the_desk_invalid_and_inpainted(textured):
     assert m["geometric_kept"] < 0.005
 
 
+def test_a_black_texture_leaves_the_floor_measure_undefined_not_zero(textured):
+    # a room without lamps photographs black: no texel to fit the exposure on, so the furniture
+    # colour fraction is not measured (the bedroom reported 0.0 % from a median of nothing)
+    st, tr = textured["st"], textured["truth"]
+    dark = dataclasses.replace(st, texture=np.zeros_like(st.texture))
+    assert fit_exposure(dark, tr, [st.floor_part]) is None
+    assert fit_exposure(st, tr, [st.floor_part]) is not None
+
+
 def test_box_image_removed_from_the_floor(textured):
     st, tr = textured["st"], textured["truth"]
     box = textured["room"].object_by_id("box_1")
@@ -243,7 +253,6 @@ def test_box_image_removed_from_the_floor(textured):
 def test_walls_behind_furniture_inpainted_only_with_the_option(textured, tiny3):
     """The desk stands against a wall: its image on the wall behind it is removed with
     ``inpaint.walls`` (default) and kept without (the thesis)."""
-    import dataclasses
     st, tr, room = textured["st"], textured["truth"], textured["room"]
     walls = range(st.n_walls)
     k = fit_exposure(st, tr, walls)

@@ -113,14 +113,17 @@ def shell_truth(st, room, world_from_recon: np.ndarray, camera_world: dict, free
             "inpainted": st.inpainted[st.rows, st.cols]}
 
 
-def fit_exposure(st, truth: dict, parts) -> np.ndarray:
+def fit_exposure(st, truth: dict, parts) -> np.ndarray | None:
     """Per-channel factor k with texture ≈ k · albedo · E / π, fitted (median) on the texels of
-    ``parts`` that show their own surface (free, the source sees the shell, not inpainted)."""
+    ``parts`` that show their own surface (free, the source sees the shell, not inpainted); None
+    when no such texel is bright enough to fit on (a room without lamps photographs black)."""
     c = srgb_decode(st.texture[st.rows, st.cols])
     ref = (np.isin(truth["part"], list(parts)) & truth["free"] & truth["hit_shell"] & ~truth["source_furniture"]
            & ~truth["inpainted"] & (np.asarray(truth["E"]).min(axis=1) > 0))
     pred = truth["albedo"][ref] * truth["E"][ref] / math.pi
     ok = (pred > 1e-4).all(axis=1) & (c[ref] > 0.01).all(axis=1)
+    if not ok.any():
+        return None
     return np.median(c[ref][ok] / pred[ok], axis=0)
 
 
@@ -236,11 +239,15 @@ def world_truth(st, scans, poses, clouds_dir, room_json) -> tuple:
 
 def floor_furniture_colour(recon_dir, clouds_dir, room_json, params=None) -> dict:
     """:func:`part_measure` of a reconstruction's floor: the shell textured again from its poses and
-    frame (``params``: :class:`~.shell_texture.ShellTextureParams`), measured against the truth."""
+    frame (``params``: :class:`~.shell_texture.ShellTextureParams`), measured against the truth;
+    ``measurable`` False (with the ``reason``) when :func:`fit_exposure` finds nothing to fit on."""
     from .shell_texture import ShellTextureParams, texture_shell
     scans, poses, polygon, height = recon_inputs(recon_dir, clouds_dir)
     st = texture_shell(scans, poses, polygon, height, params or ShellTextureParams())
     room, X, cams = world_truth(st, scans, poses, clouds_dir, room_json)
     truth = shell_truth(st, room, X, cams)
     k = fit_exposure(st, truth, [st.floor_part])
-    return part_measure(st, truth, room, k)
+    if k is None:                       # nothing to tell a furniture colour by: not measured, not 0 %
+        return {"measurable": False, "reason": "no free floor texel bright enough to fit the exposure (no lamp)",
+                "free_texels": int(np.count_nonzero(truth["free"] & (truth["part"] == st.floor_part)))}
+    return {"measurable": True, **part_measure(st, truth, room, k)}
