@@ -277,6 +277,17 @@ def polygon_iou(a, b, *, resolution: float | None = None) -> float:
     return inter / union if union else 0.0
 
 
+def _unique_rows_2d(p: np.ndarray) -> np.ndarray:
+    """``np.unique(p, axis=0)`` for (N, 2) floats (sorted by x, then y), by one lexsort: the
+    row-wise unique views rows as records, several times slower."""
+    if len(p) < 2:
+        return p.copy()
+    q = p[np.lexsort((p[:, 1], p[:, 0]))]
+    keep = np.ones(len(q), dtype=bool)
+    keep[1:] = (q[1:, 0] != q[:-1, 0]) | (q[1:, 1] != q[:-1, 1])
+    return q[keep]
+
+
 def convex_hull_2d(points) -> np.ndarray:
     """Counter-clockwise convex hull ``(H, 2)`` of 2-D points (Andrew's monotone chain), starting at
     the lowest point in (x, y) order.
@@ -284,7 +295,7 @@ def convex_hull_2d(points) -> np.ndarray:
     The points strictly inside the polygon of the extreme points in eight directions are dropped
     first (Akl-Toussaint: they cannot be hull vertices, and the chain's Python loop then sees the
     few near the outline; the result is the same)."""
-    p = np.unique(np.asarray(points, dtype=np.float64), axis=0)
+    p = _unique_rows_2d(np.asarray(points, dtype=np.float64).reshape(-1, 2))
     if len(p) < 3:
         return p
     if len(p) > 32:

@@ -305,7 +305,11 @@ def _hull(xy) -> np.ndarray:
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     if len(xy) == 0:
         return _EMPTY
-    g = np.unique(np.round(xy / 0.005).astype(np.int64), axis=0)
+    g = np.round(xy / 0.005).astype(np.int64)
+    lo = g.min(axis=0)
+    span = int(g[:, 1].max() - lo[1]) + 1
+    key = np.unique((g[:, 0] - lo[0]) * span + (g[:, 1] - lo[1]))   # sorted by column, then row
+    g = np.column_stack([key // span + lo[0], key % span + lo[1]])
     if len(g) > 64:
         # every hull vertex is the lowest or highest point of its column: keep only those
         first = np.ones(len(g), dtype=bool)
