@@ -329,16 +329,15 @@ def polygon_min_width(points) -> float:
     h = convex_hull_2d(points)
     if len(h) < 3:
         return 0.0
-    best = math.inf
-    for i in range(len(h)):
-        e = h[(i + 1) % len(h)] - h[i]
-        L = math.hypot(*e)
-        if L == 0:
-            continue
-        nrm = np.array([-e[1], e[0]]) / L
-        d = (h - h[i]) @ nrm
-        best = min(best, float(d.max() - d.min()))
-    return best
+    e = np.roll(h, -1, axis=0) - h
+    L = np.hypot(e[:, 0], e[:, 1])
+    ok = L > 0
+    if not ok.any():
+        return math.inf
+    h0, e, L = h[ok], e[ok], L[ok]
+    nx, ny = -e[:, 1] / L, e[:, 0] / L                     # each edge's normal, all edges at once
+    d = (h[None, :, 0] - h0[:, None, 0]) * nx[:, None] + (h[None, :, 1] - h0[:, None, 1]) * ny[:, None]
+    return float(np.min(d.max(axis=1) - d.min(axis=1)))
 
 
 def triangulate_polygon(poly) -> np.ndarray:
