@@ -225,6 +225,7 @@ def test_patches_made_in_worker_processes_are_the_serial_ones(tiny3, recon):
     frame = RoomFrame.from_dict(json.loads((recon[0] / "recon" / "frame.json").read_text())["result"])
     scans = load_scan_inputs([tiny3[1]])
     poses = [frame.room_from_aligned @ W for W in align.poses]
+    assert pipeline._use_second_process(ReconParams(), len(scans))       # the worker path is taken
     lines = []
     apart = pipeline._scan_patches_of(scans, poses, frame, ReconParams(), lines.append)
     here = pipeline._scan_patches_of(scans, poses, frame, ReconParams(second_process=False), lambda _: None)
@@ -233,7 +234,10 @@ def test_patches_made_in_worker_processes_are_the_serial_ones(tiny3, recon):
     for a, h in zip((p for f in apart for p in f), (p for f in here for p in f)):
         assert a.key == h.key and a.small == h.small and a.apart == h.apart
         assert np.array_equal(a.points, h.points) and np.array_equal(a.normals, h.normals)
-        assert [s.height for s in a.surfaces] == [s.height for s in h.surfaces]
+        assert np.array_equal(a.colours, h.colours) and np.array_equal(a.blind, h.blind)
+        for x, y in ((a.surfaces, h.surfaces), (a.unseen_tops, h.unseen_tops)):
+            assert [s.height for s in x] == [s.height for s in y]
+            assert all(np.array_equal(s.polygon, t.polygon) for s, t in zip(x, y))
 
 
 def test_a_second_process_that_breaks_leaves_the_shell_to_this_one(tiny3, recon, tmp_path, monkeypatch):

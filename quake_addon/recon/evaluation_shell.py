@@ -249,5 +249,6 @@ def floor_furniture_colour(recon_dir, clouds_dir, room_json, params=None) -> dic
     k = fit_exposure(st, truth, [st.floor_part])
     if k is None:                       # nothing to tell a furniture colour by: not measured, not 0 %
         return {"measurable": False, "reason": "no free floor texel bright enough to fit the exposure (no lamp)",
-                "free_texels": int(np.count_nonzero(truth["free"] & (truth["part"] == st.floor_part)))}
+                "free_texels": int(np.count_nonzero(truth["free"] & (truth["part"] == st.floor_part)
+                                                    & truth["hit_shell"] & ~truth["emissive"]))}
     return {"measurable": True, **part_measure(st, truth, room, k)}

@@ -952,7 +952,8 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
     """The patches of one scan (thesis 3.3.5): ``points`` (N, 3), ``normals`` (N, 3, facing the
     scanner), ``colours`` (N, 3) uint8 or None, all in the room frame; ``frame_polygon`` (K, 2) and
     ``height`` of the room frame.  ``info``, when a dict, receives the counts, J per iteration and
-    the seconds of each step.  Patches are numbered by size (0 the largest)."""
+    the seconds of each step.  Patches are numbered by size (0 the largest), the small ones
+    (``Patch.small``) after the others."""
     t0 = time.perf_counter()
     pts = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float32)
@@ -1032,7 +1033,8 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
                              origin=None if origin is None else np.asarray(origin, dtype=np.float64).reshape(3),
                              blind=None if blind is None else np.asarray(blind, dtype=bool)[g]))
     if len(small_lab) and small_lab.max() >= 0:
-        for sel in _small_resting(ip, inrm, small_lab, cut.resting(), origin, params):
+        resting = cut.resting() if cut is not None else np.zeros(len(ip), dtype=bool)
+        for sel in _small_resting(ip, inrm, small_lab, resting, origin, params):
             g = idx[sel]
             patches.append(Patch(scan=scan, index=len(patches), points=pts[g], normals=nrm[g],
                                  colours=None if colours is None else np.asarray(colours)[g],

@@ -236,6 +236,10 @@ def _scan_patches_of(scans, poses, frame: RoomFrame, params: ReconParams, say) -
                 done(k)
         except (OSError, BrokenProcessPool) as e:
             say(f"patches: worker processes failed ({type(e).__name__}); the rest here")
+        except BaseException:                           # a scan's error, an interrupt: stop the others now
+            _terminate_pool(pool)
+            pool = None
+            raise
         finally:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
@@ -244,6 +248,15 @@ def _scan_patches_of(scans, poses, frame: RoomFrame, params: ReconParams, say) -
             found[k] = scan_patches(scan, T, frame.polygon, frame.height, params.patches)
             done(k)
     return found
+
+
+def _terminate_pool(pool) -> None:
+    """Stop a process pool's workers at once (their work is not wanted)."""
+    if pool is None:
+        return
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        proc.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _use_second_process(params: ReconParams, n_scans: int) -> bool:
@@ -391,6 +404,9 @@ class _RoomStagesJob:
                 say(f"no second process ({e}); lights and shell here")
                 self._shutdown()
                 self.beside = False
+            except BaseException:                       # interrupted while starting it: leave nothing running
+                self.abandon()
+                raise
         if self._future is None:
             self._here()
 
@@ -404,11 +420,9 @@ class _RoomStagesJob:
 
     def abandon(self) -> None:
         """Stop the second process now (this process failed; its work is not wanted)."""
-        if self._pool is not None:
-            for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
-                proc.terminate()
+        _terminate_pool(self._pool)
+        self._pool = None
         self._future = None
-        self._shutdown()
 
     def result(self) -> dict:
         """``{stage: (result, its own seconds)}`` for the stages asked for."""
@@ -533,8 +547,8 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
         write_ply(PointCloud(shown, colours), out / CACHE / "merged_cloud.ply",
                   comment=f"quake reconstruct: merged cloud, {'room' if frame is not None else 'alignment'} frame")
 
-        # lights and shell need only the alignment and the frame: beside the objects stage when
-        # there is one (a second process), else here and now
+        # lights and shell need only the alignment and the frame: in a second process beside linking
+        # and the models when the objects are made there, else here before them
         lights = shell = room_job = light_params = shell_params = k_lights = k_shell = None
         if frame is not None and STAGES.index(until) >= STAGES.index("lights"):
             k_lights = _key("lights", RECON_VERSION, dataclasses.asdict(params.lights), k_frame, k_align)
@@ -555,23 +569,23 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
             else:
                 shell_params = params.shell
         with_objects = frame is not None and STAGES.index(until) >= STAGES.index("objects")
+        beside = _use_second_process(params, len(scans)) and with_objects
 
         def start_room_job():
             nonlocal room_job
             if light_params is not None or shell_params is not None:
-                beside = _use_second_process(params, len(scans)) and with_objects
                 room_job = _RoomStagesJob(inputs, scans, [frame.room_from_aligned @ W for W in align.poses], frame,
                                           light_params, shell_params, say, progress is not None, beside)
 
         stage_metrics: dict = {}
         objects = None
         try:
+            if not beside:                      # here and now, before the objects (not timed with them)
+                start_room_job()
             if with_objects:
                 # the patches first, on both cores; then the lights and shell beside linking and models
                 objects = _objects(out, frame, params, align, scans, cache, summary, say, shown, k_frame, k_align,
-                                   after_patches=start_room_job)
-            else:
-                start_room_job()
+                                   after_patches=start_room_job if beside else None)
         except BaseException:
             if room_job is not None:            # an error here: the lights and shell are not wanted
                 room_job.abandon()

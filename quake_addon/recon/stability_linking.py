@@ -496,6 +496,7 @@ class _Linker:
         self._extent: dict[int, tuple] = {}
         self._fuse_cache: dict[tuple, tuple[float, float]] = {}
         self._rests_cache: dict[tuple, frozenset] = {}
+        self.epoch = 0                                       # bumped whenever a merge changes clusters
         self._gap_params = PatchParams(valley_ratio=params.gap_ratio)
         self.gaps: dict[tuple[int, int], tuple[int, float, bool]] = {}   # (S, L) -> (axis, position, S below it)
         views = {}
@@ -677,6 +678,7 @@ class _Linker:
     def _merge(self, a: int, b: int, kind: str, cost: float, stable: bool = True, **extra):
         """Cluster b into cluster a (a keeps its id; the result is stable, or when not ``stable``
         is tested)."""
+        self.epoch += 1
         A, B = self.clusters[a], self.clusters.pop(b)
         A.keys, A.com, A.floor_hull, A.n_floor, A.wall_hull, A.footprint = self._union(A, B)
         A.members = A.members + B.members
@@ -759,7 +761,8 @@ class _Linker:
         """The kinds of contact (``surface``, ``edge``) by which ``small`` rests on ``big``, when the
         floor alone does not hold it (else the empty set: two views of a bookshelf whose books rest
         on each other's boards do not rest on each other)."""
-        ck = (small.id, small.version, big.id, big.version)
+        # the third clusters' stability counts too (standing beside big on one of them): the epoch
+        ck = (small.id, small.version, big.id, big.version, self.epoch)
         hit = self._rests_cache.get(ck)
         if hit is not None:                 # the fusion loop asks again for every pair after each merge
             return set(hit)
@@ -903,9 +906,13 @@ class _Linker:
         return out
 
     def _floor_holds(self, C: _Cluster) -> bool:
-        """Whether C is stable on the floor (and walls) alone."""
-        pts, _ = self._support(C.members, {C.id}, C.floor_hull, C.n_floor, C.wall_hull, stable=set())
-        return bool(self._stable(C.com, pts, C.footprint)[0])
+        """Whether C is stable on the floor (and walls) alone (cached: it depends on C alone)."""
+        ck = ("floor", C.id, C.version)
+        hit = self._fuse_cache.get(ck)
+        if hit is None:
+            pts, _ = self._support(C.members, {C.id}, C.floor_hull, C.n_floor, C.wall_hull, stable=set())
+            hit = self._fuse_cache[ck] = bool(self._stable(C.com, pts, C.footprint)[0])
+        return hit
 
     def _common_rest(self, S: _Cluster, L: _Cluster, off_floor: bool = False) -> list[float]:
         """The heights at which S rests on a third stable cluster that L rests on at the same
@@ -975,8 +982,9 @@ class _Linker:
     def _seen_apart(self, S: _Cluster, L: _Cluster) -> bool:
         """Whether a scan cut a patch of S from a patch of L at a yaw seam (``Patch.apart``): a box
         on a box of another yaw, which every footprint rule would fuse."""
-        keys = {self.patches[q].key for q in L.members}
-        return any(self.patches[p].apart & keys for p in S.members)
+        ks, kl = {self.patches[q].key for q in S.members}, {self.patches[q].key for q in L.members}
+        return any(self.patches[p].apart & kl for p in S.members) or \
+            any(self.patches[q].apart & ks for q in L.members)
 
     def _gap_between(self, S: _Cluster, L: _Cluster) -> bool:
         """Whether a gap in plan separates S and L (two desks back to back, their tops 2 cm apart):
@@ -1294,16 +1302,17 @@ def _split_patch(P: Patch, inside: np.ndarray, index: int) -> tuple[Patch, Patch
     lo, hi = P.points[inside].min(axis=0), P.points[inside].max(axis=0)
     mine = [s for s in P.surfaces if lo[2] <= s.height <= hi[2] and
             np.all(lo[:2] <= s.polygon.mean(axis=0)) and np.all(s.polygon.mean(axis=0) <= hi[:2])]
-    rest = dataclasses.replace(P, points=P.points[~inside], normals=P.normals[~inside],
+    rest = dataclasses.replace(P, points=P.points[~inside], normals=P.normals[~inside], apart=set(P.apart),
                                colours=take(P.colours, ~inside), blind=take(P.blind, ~inside),
                                surfaces=[s for s in P.surfaces if all(s is not m for m in mine)])
     part = dataclasses.replace(P, index=index, points=P.points[inside], normals=P.normals[inside],
                                colours=take(P.colours, inside), blind=take(P.blind, inside), surfaces=mine,
-                               unseen_tops=[])
+                               unseen_tops=[], apart=set(P.apart))
     return rest, part
 
 
-def confirm_small_patches(patches: Sequence[Patch], params: LinkParams = LinkParams()) -> tuple[list[Patch], list]:
+def confirm_small_patches(patches: Sequence[Patch], params: LinkParams = LinkParams()
+                          ) -> tuple[list[Patch], list[list[tuple[str, int]]], list[tuple[str, int]]]:
     """Keep the small patches (``Patch.small``: a figure on a desk, under the per-scan 100-point
     minimum in every scan) that other scans saw too: small patches of different scans are joined
     when ``small_confirm`` of either one's points lie within ``small_confirm_m`` of the other's;
