@@ -403,34 +403,22 @@ def test_a_cut_seen_from_one_spot_splits_the_joined_view_of_another():
     assert sum(box_obj.patch_points) == len(box_obj.points)
 
 
-def test_two_views_of_a_box_on_a_counter_fuse_though_one_sees_its_front_only():
-    counter, cn = _box((1.0, 0.05, 0.0), (2.6, 0.5, 0.9), 0.01)
-    box, bn = _box((1.35, 0.12, 0.9), (1.65, 0.38, 1.1), 0.01)
+@pytest.mark.parametrize("top, faces", [(0.9, "all"), (1.8, (1, 2, 3, 4))], ids=["counter", "unseen_top"])
+def test_two_views_of_a_box_on_a_counter_fuse_though_one_sees_its_front_only(top, faces):
+    # on a counter (its top seen) and on a 1.8 m cabinet whose top no scan saw (the office's box
+    # on cabinet_1): there both views stand on the cabinet by edge support, and the front view's
+    # bottom strip is a "top" the other view stands on too: side by side on one edge, not stacked
+    counter, cn = _box((1.0, 0.05, 0.0), (2.6, 0.5, top), 0.01, faces=faces)
+    box, bn = _box((1.35, 0.12, top), (1.65, 0.38, top + 0.2), 0.01)
     # scan a: the front of the box with the strip of counter top in front of it, cut from the counter
     front = box[:, 1] <= 0.2
-    edge, en = _plane("z", 0.9, 1.35, 1.65, 0.09, 0.11, 0.01, (0, 0, 1))
+    edge, en = _plane("z", top, 1.35, 1.65, 0.09, 0.11, 0.01, (0, 0, 1))
     a_front = _patch(np.vstack([box[front], edge]), np.vstack([bn[front], en]), "a", 1)
     # scan b: the whole box
     patches = [_patch(counter, cn, "a"), a_front, _patch(box, bn, "b"), _patch(counter, cn, "b", 1)]
     res = link_patches(patches, ROOM, HEIGHT)
-    boxes = [o for o in res.objects if o.points[:, 2].min() > 0.85]
+    boxes = [o for o in res.objects if o.points[:, 2].min() > top - 0.05]
     assert len(boxes) == 1 and ("a", 1) in boxes[0].patches and {k[0] for k in boxes[0].patches} == {"a", "b"}
-    assert boxes[0].support != "floor" and len(res.objects) == 2
-
-
-def test_two_views_of_a_box_on_a_cabinet_whose_top_no_scan_saw_fuse():
-    # the office's box on the 1.8 m cabinet: both views stand on the cabinet's unseen top by edge
-    # support, and the front view's bottom strip is a "top" the other view stands on too: standing
-    # on the same edge side by side, not on each other
-    cabinet, cn = _box((1.0, 0.05, 0.0), (2.6, 0.5, 1.8), 0.01, faces=(1, 2, 3, 4))
-    box, bn = _box((1.35, 0.12, 1.8), (1.65, 0.38, 2.0), 0.01)
-    front = box[:, 1] <= 0.2
-    edge, en = _plane("z", 1.8, 1.35, 1.65, 0.09, 0.11, 0.01, (0, 0, 1))
-    a_front = _patch(np.vstack([box[front], edge]), np.vstack([bn[front], en]), "a", 1)
-    patches = [_patch(cabinet, cn, "a"), a_front, _patch(box, bn, "b"), _patch(cabinet, cn, "b", 1)]
-    res = link_patches(patches, ROOM, HEIGHT)
-    boxes = [o for o in res.objects if o.points[:, 2].min() > 1.75]
-    assert len(boxes) == 1 and {k[0] for k in boxes[0].patches} == {"a", "b"}
     assert boxes[0].support != "floor" and len(res.objects) == 2
 
 
