@@ -920,6 +920,14 @@ def _split_at_seams(points: np.ndarray, normals: np.ndarray, lab: np.ndarray, pa
     return res, cuts
 
 
+def view_cosine(points, normals, origin) -> np.ndarray:
+    """|cos| of the angle between each point's normal and its ray from ``origin`` (1 face-on, 0
+    grazing: the mixed-pixel veils between objects lie along the rays)."""
+    ray = np.asarray(points, dtype=np.float64) - np.asarray(origin, dtype=np.float64).reshape(1, 3)
+    cos = np.abs(np.einsum("ij,ij->i", ray, np.asarray(normals, dtype=np.float64)))
+    return cos / np.maximum(np.linalg.norm(ray, axis=1), 1e-9)
+
+
 def _small_resting(points: np.ndarray, normals: np.ndarray, small_lab: np.ndarray, resting: np.ndarray, origin,
                    params: PatchParams) -> list[np.ndarray]:
     """The clusters under ``min_points`` that are small things standing on a surface: at least
@@ -927,11 +935,7 @@ def _small_resting(points: np.ndarray, normals: np.ndarray, small_lab: np.ndarra
     seen at least ``small_view_cos`` face-on (the mixed-pixel veil trailing behind a figure lies
     along the rays), ``small_min_points`` or more.  Each as the indices of its points."""
     out = []
-    cos = None
-    if origin is not None and params.small_view_cos > 0:
-        ray = points - np.asarray(origin, dtype=np.float64).reshape(1, 3)
-        cos = np.abs(np.einsum("ij,ij->i", ray, normals.astype(np.float64))) / \
-            np.maximum(np.linalg.norm(ray, axis=1), 1e-9)
+    cos = view_cosine(points, normals, origin) if origin is not None and params.small_view_cos > 0 else None
     order = np.argsort(small_lab, kind="stable")
     bounds = np.searchsorted(small_lab[order], np.arange(int(small_lab.max()) + 2))
     for k in range(int(small_lab.max()) + 1):
@@ -963,10 +967,7 @@ def extract_patches(points, normals, colours, frame_polygon, height: float, para
     t1 = time.perf_counter()
     keep, reasons = interior_mask(pts, vd, f, part, poly, height, params)
     if params.min_view_cos > 0 and origin is not None:
-        view = pts - np.asarray(origin, dtype=np.float64).reshape(1, 3)
-        cos = np.abs(np.einsum("ij,ij->i", view, nrm.astype(np.float64)))
-        cos /= np.maximum(np.linalg.norm(view, axis=1), 1e-9)
-        grazing = keep & (cos < params.min_view_cos)
+        grazing = keep & (view_cosine(pts, nrm, origin) < params.min_view_cos)
         reasons["grazing"] = int(np.count_nonzero(grazing))
         keep &= ~grazing
     idx = np.flatnonzero(keep)
