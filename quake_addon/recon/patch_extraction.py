@@ -816,6 +816,14 @@ def valleys_of_histogram(h: np.ndarray, k0: int, params: PatchParams) -> list[tu
     return [(r, x) for _, r, x in out]
 
 
+def _labels_by_size(groups: list[np.ndarray], n: int) -> np.ndarray:
+    """Labels (n,) of index groups: 0 the largest, ties by the smallest index; -1 elsewhere."""
+    res = np.full(n, -1, dtype=np.int64)
+    for k, q in enumerate(sorted(groups, key=lambda q: (-len(q), int(q.min())))):
+        res[q] = k
+    return res
+
+
 def _split_at_valleys(points: np.ndarray, lab: np.ndarray, params: PatchParams, recluster):
     """Pieces of furniture that touch (two desks back to back, 2 cm apart) are one Euclidean
     cluster; in plan, along one of the room frame's axes, the cluster then shows a gap: a narrow
@@ -843,11 +851,7 @@ def _split_at_valleys(points: np.ndarray, lab: np.ndarray, params: PatchParams, 
             out.append(sel)
         else:
             groups.extend(parts)
-    res = np.full(len(points), -1, dtype=np.int64)
-    out.sort(key=lambda q: (-len(q), int(q.min())))
-    for k, q in enumerate(out):
-        res[q] = k
-    return res
+    return _labels_by_size(out, len(points))
 
 
 def yaw_seam(points: np.ndarray, normals: np.ndarray, params: PatchParams) -> float | None:
@@ -913,11 +917,7 @@ def _split_at_seams(points: np.ndarray, normals: np.ndarray, lab: np.ndarray, pa
         else:
             groups.extend(parts)
             cuts.append((sel[z <= at], sel[z > at]))
-    res = np.full(len(points), -1, dtype=np.int64)
-    out.sort(key=lambda q: (-len(q), int(q.min())))
-    for k, q in enumerate(out):
-        res[q] = k
-    return res, cuts
+    return _labels_by_size(out, len(points)), cuts
 
 
 def view_cosine(points, normals, origin) -> np.ndarray:
