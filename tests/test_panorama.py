@@ -18,9 +18,9 @@ from quake_addon.scanner.calibration import default_calibration, ray_angles
 from quake_addon.preprocess import filter_ranges_mm, grid_points
 from quake_addon.preprocess.evaluation import truth_equirect
 from quake_addon.preprocess.panorama import (PanoramaParams, blend_weights, colour_error, devignette, distance_image,
-                                             equirect_pixel, fill_uncovered, gaussian_weights, panorama_centre,
-                                             parallax_misregistration, sample_panorama, solve_colour_multipliers,
-                                             srgb8, stitch_panorama)
+                                             equirect_angles, equirect_pixel, fill_uncovered, gaussian_weights,
+                                             panorama_centre, parallax_misregistration, sample_panorama,
+                                             solve_colour_multipliers, srgb8, stitch_panorama)
 from quake_addon.preprocess.range_geometry import equirect_directions
 from quake_addon.scanner.sensors.camera_model import CameraModelParams, WideAngleCamera, srgb_encode
 from quake_addon.scanner.session import ScanSession, load_spot
@@ -269,6 +269,27 @@ def test_equirect_pixel_round_trip_and_sampling():
     v, _ = sample_panorama(img.astype(np.float32), p, centre)
     row, f = h // 2, img.astype(np.float64)
     assert np.allclose(v, 0.25 * (f[row - 1, 0] + f[row - 1, -1] + f[row, 0] + f[row, -1]), atol=1e-3)
+
+
+def test_precomputed_angles_give_the_same_lookups():
+    """The texel lookups compute a direction's angles once for images of several heights: the
+    same pixels and samples as from the directions, non-finite points included."""
+    rng = np.random.default_rng(3)
+    centre = np.array([0.2, 0.1, -0.3])
+    pts = centre + rng.normal(size=(500, 3))
+    pts[7] = np.nan
+    rel = pts - centre
+    ang = equirect_angles(rel)
+    for h in (32, 720):
+        for a, b in zip(equirect_pixel(rel, h), equirect_pixel(rel, h, angles=ang)):
+            assert np.array_equal(a, b, equal_nan=True)
+    img = (np.arange(64 * 128 * 3) % 251).reshape(64, 128, 3).astype(np.float32)
+    cov = np.zeros((64, 128), bool)
+    cov[10:50] = True
+    plain = sample_panorama(img, pts, centre, coverage=cov)
+    given = sample_panorama(img, pts, centre, coverage=cov, angles=ang)
+    assert np.array_equal(plain[0], given[0]) and np.array_equal(plain[1], given[1])
+    assert not given[1][7] and (given[0][7] == 0).all()
 
 
 def test_fill_uncovered_and_distance_image():

@@ -91,7 +91,7 @@ from .range_geometry import equirect_directions
 
 __all__ = ["PanoramaParams", "Panorama", "stitch_panorama", "gaussian_weights", "blend_weights",
            "frame_head_angles_deg", "devignette", "panorama_centre", "distance_image", "solve_colour_multipliers",
-           "srgb8", "equirect_pixel", "sample_panorama", "fill_uncovered", "parallax_misregistration",
+           "srgb8", "equirect_angles", "equirect_pixel", "sample_panorama", "fill_uncovered", "parallax_misregistration",
            "colour_error", "load_frame", "save_panorama"]
 
 TWO_PI = 2.0 * math.pi
@@ -307,16 +307,23 @@ def devignette(image, calibration, max_angle_deg: float = 65.0, exponent: float 
     return lin, valid
 
 
-def equirect_pixel(directions, height: int) -> tuple[np.ndarray, np.ndarray]:
+def equirect_angles(directions) -> tuple[np.ndarray, np.ndarray]:
+    """(azimuth θ, elevation φ) of base-frame directions (..., 3): what :func:`equirect_pixel`
+    turns into pixels, computed once where the same directions are looked up in images of
+    several heights (the two arctangents are most of the cost)."""
+    d = np.asarray(directions, dtype=np.float64)
+    return np.arctan2(d[..., 1], d[..., 0]), np.arctan2(d[..., 2], np.hypot(d[..., 0], d[..., 1]))
+
+
+def equirect_pixel(directions, height: int, *, angles=None) -> tuple[np.ndarray, np.ndarray]:
     """Continuous (column x, row y) of base-frame directions (..., 3) in a (height, 2·height) equirect.
 
     Inverse of :func:`~quake_addon.preprocess.range_geometry.equirect_directions`: pixel
     centres at integers, x = (π − θ) W / 2π − 0.5 (wraps modulo W), y = (π/2 − φ) H / π − 0.5.
+    ``angles``: the directions' :func:`equirect_angles`, when already known.
     """
-    d = np.asarray(directions, dtype=np.float64)
     w = 2 * height
-    az = np.arctan2(d[..., 1], d[..., 0])
-    el = np.arctan2(d[..., 2], np.hypot(d[..., 0], d[..., 1]))
+    az, el = equirect_angles(directions) if angles is None else angles
     x = np.mod((np.pi - az) * (w / TWO_PI) - 0.5, w)
     x = np.where(x >= w, x - w, x)        # -ε mod w can round to w itself
     y = (np.pi / 2 - el) * (height / np.pi) - 0.5
@@ -342,12 +349,13 @@ def fill_uncovered(image: np.ndarray, coverage: np.ndarray) -> np.ndarray:
     return image[idx, cols]
 
 
-def sample_panorama(image: np.ndarray, points, centre, *, coverage: np.ndarray | None = None):
+def sample_panorama(image: np.ndarray, points, centre, *, coverage: np.ndarray | None = None, angles=None):
     """Bilinear lookup of a (H, 2H[, C]) equirect image at the directions of ``points`` from ``centre``.
 
     ``points`` (..., 3) in the panorama's (base) frame.  Returns (values (..., C) of the image's
     dtype, covered (...) bool — True where the nearest pixel is in ``coverage``; all True without
-    one).  Azimuth wraps around; NaN points give zeros and False.
+    one).  Azimuth wraps around; NaN points give zeros and False.  ``angles``: the
+    :func:`equirect_angles` of ``points - centre``, when already known.
     """
     import cv2
     img = np.asarray(image)
@@ -357,7 +365,9 @@ def sample_panorama(image: np.ndarray, points, centre, *, coverage: np.ndarray |
     rel = p.reshape(-1, 3) - np.asarray(centre, dtype=np.float64)
     finite = np.isfinite(rel).all(axis=1)
     rel[~finite] = (1.0, 0.0, 0.0)
-    x, y = equirect_pixel(rel, h)
+    if angles is not None:                 # the direction (1, 0, 0) for the non-finite points, as above
+        angles = tuple(np.where(finite, np.asarray(a, np.float64).reshape(-1), 0.0) for a in angles)
+    x, y = equirect_pixel(rel, h, angles=angles)
     padded = np.concatenate([img[:, -1:], img, img[:, :1]], axis=1)   # wrap one column each side
     # cv2.remap wants maps below 32767 x 32767: lay the N lookups out as rows of 1024
     n = len(rel)
@@ -410,11 +420,8 @@ def distance_image(points, valid=None, centre=(0.0, 0.0, 0.0), height: int = 256
     row = np.clip(np.rint(y).astype(np.int64), 0, height - 1)
     flat = row * w + col
     img = np.full(height * w, np.inf, dtype=np.float64)
-    # nearest per pixel: sort by (pixel, distance) and keep each pixel's first
-    order = np.lexsort((dist, flat))
-    fs = flat[order]
-    first = np.concatenate([[True], fs[1:] != fs[:-1]]) if fs.size else np.zeros(0, bool)
-    img[fs[first]] = dist[order][first]
+    # nearest per pixel (numpy's unbuffered minimum is exact, and ~20x faster than sorting by pixel)
+    np.minimum.at(img, flat, dist)
     img = img.reshape(height, w)
     if extend_down:             # before the hole filling, which would smear the lowest row down
         img = _extend_below(img)

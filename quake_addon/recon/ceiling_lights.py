@@ -270,16 +270,17 @@ def _height_map(clouds_room: list, polygon, z_max: float, params: LightParams, l
 def _scan_view(scan, T, P_room, polygon, z_max, params: LightParams, need_laser: bool):
     """One scan's look at the texel points ``P_room`` (N, 3): rgb, covered, saturated, resolution,
     laser test."""
-    from ..preprocess.panorama import distance_image, equirect_pixel, sample_panorama
+    from ..preprocess.panorama import distance_image, equirect_angles, equirect_pixel, sample_panorama
     pano = scan.panorama
     lin = np.asarray(pano["linear"], dtype=np.float32)
     H = lin.shape[0]
     centre = np.asarray(pano["centre"], dtype=np.float64).reshape(3)
     B = invert_transform(T)
     P_base = apply_transform(B, P_room)
-    rgb, covered = sample_panorama(lin, P_base, centre, coverage=pano["coverage"])
     rel = P_base - centre
-    x, y = equirect_pixel(rel, H)
+    ang = equirect_angles(rel)              # one pair of arctangents for both image sizes
+    rgb, covered = sample_panorama(lin, P_base, centre, coverage=pano["coverage"], angles=ang)
+    x, y = equirect_pixel(rel, H, angles=ang)
     row = np.clip(np.rint(y), 0, H - 1).astype(np.int64)
     col = np.mod(np.rint(x), 2 * H).astype(np.int64)
     sat_img = pano.get("saturated")
@@ -289,7 +290,7 @@ def _scan_view(scan, T, P_room, polygon, z_max, params: LightParams, need_laser:
     if need_laser:
         hd = int(params.depth_height)
         D = distance_image(scan.cloud.points, None, centre, hd, extend_down=False)
-        xd, yd = equirect_pixel(rel, hd)
+        xd, yd = equirect_pixel(rel, hd, angles=ang)
         d_meas = D[np.clip(np.rint(yd), 0, hd - 1).astype(np.int64), np.mod(np.rint(xd), 2 * hd).astype(np.int64)]
         u = P_room - s_room
         d_exp = np.linalg.norm(u, axis=1)

@@ -497,7 +497,7 @@ def scan_view(scan, room_from_base, points, normals, params: ShellTextureParams 
     covered), ``alpha`` (laser distance along the ray, inf: no return), ``beta`` (distance to the
     point), ``tol``, ``blocked`` (α < β − tol), ``at_shell`` (|α − β| ≤ tol).
     """
-    from ..preprocess.panorama import distance_image, equirect_pixel, sample_panorama
+    from ..preprocess.panorama import distance_image, equirect_angles, equirect_pixel, sample_panorama
     T = np.asarray(room_from_base, np.float64)
     pano = scan.panorama
     lin = np.asarray(pano["linear"], np.float32)
@@ -511,14 +511,15 @@ def scan_view(scan, room_from_base, points, normals, params: ShellTextureParams 
         k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
         cov_img = cv2.erode(np.pad(cov_img, ((0, 0), (r, r)), mode="wrap").astype(np.uint8), k,
                             borderValue=1)[:, r:-r].astype(bool) & cov_img
-    rgb, covered = sample_panorama(lin, P_base, centre, coverage=cov_img)
     rel = P_base - centre
+    ang = equirect_angles(rel)              # one pair of arctangents for the three image sizes below
+    rgb, covered = sample_panorama(lin, P_base, centre, coverage=cov_img, angles=ang)
     s_room = apply_transform(T, centre[None])[0]
     res = view_resolution(s_room, points, normals, H, params.min_cos)
     covered &= np.isfinite(res)
     sat_img = pano.get("saturated")
     if sat_img is not None:
-        x, y = equirect_pixel(rel, H)
+        x, y = equirect_pixel(rel, H, angles=ang)
         sat = np.asarray(sat_img, bool)[np.clip(np.rint(y), 0, H - 1).astype(np.int64),
                                         np.mod(np.rint(x), 2 * H).astype(np.int64)]
     else:
@@ -527,7 +528,7 @@ def scan_view(scan, room_from_base, points, normals, params: ShellTextureParams 
     D = distance_image(scan.cloud.points, None, centre, hd, fill_px=params.depth_fill_px, extend_down=False)
     if params.extend_down:
         D = _extend_down(D)
-    xd, yd = equirect_pixel(rel, hd)
+    xd, yd = equirect_pixel(rel, hd, angles=ang)
     alpha = D[np.clip(np.rint(yd), 0, hd - 1).astype(np.int64), np.mod(np.rint(xd), 2 * hd).astype(np.int64)]
     beta = np.linalg.norm(rel, axis=1)
     cos = np.clip(np.einsum("ij,ij->i", s_room - points, normals) / np.maximum(beta, 1e-12), 0.05, 1.0)

@@ -294,6 +294,17 @@ _EMPTY = np.zeros((0, 2))
 _CELL_STRIDE = 1 << 32
 
 
+def _nearest_within(tree, lo, hi, points: np.ndarray, r: float) -> np.ndarray:
+    """Distance from each of ``points`` to the nearest point of ``tree`` (whose points lie in the
+    box ``lo``..``hi``), inf beyond ``r``; the points farther than ``r`` from that box are not
+    looked up (they are inf either way), which spares most of a large cluster's points."""
+    near = np.all((points >= np.asarray(lo)[:3] - r) & (points <= np.asarray(hi)[:3] + r), axis=1)
+    out = np.full(len(points), np.inf)
+    if np.any(near):
+        out[near] = tree.query(points[near], k=1, distance_upper_bound=r)[0]
+    return out
+
+
 def _cell_keys(xy: np.ndarray, s: float) -> np.ndarray:
     ij = np.floor(np.asarray(xy, dtype=np.float64) / s).astype(np.int64) + (1 << 30)
     return ij[:, 0] * _CELL_STRIDE + ij[:, 1]
@@ -496,7 +507,7 @@ class _Linker:
         self._extent: dict[int, tuple] = {}
         self._fuse_cache: dict[tuple, tuple[float, float]] = {}
         self._rests_cache: dict[tuple, frozenset] = {}
-        self.epoch = 0                                       # bumped whenever a merge changes clusters
+        self._score_cache: dict[tuple[int, int], tuple] = {}
         self._gap_params = PatchParams(valley_ratio=params.gap_ratio)
         self.gaps: dict[tuple[int, int], tuple[int, float, bool]] = {}   # (S, L) -> (axis, position, S below it)
         views = {}
@@ -587,10 +598,9 @@ class _Linker:
         for a, b in zip(*np.nonzero(np.triu(box_d <= r, k=1))):
             a, b = int(a), int(b)
             small, big = (a, b) if len(self.rep[a]) <= len(self.rep[b]) else (b, a)
-            d, _ = self.trees[big].query(self.rep[small], k=1, distance_upper_bound=r)
-            m = float(np.min(d))
-            if np.isfinite(m):
-                self.dist[(a, b)] = m
+            m = _nearest_within(self.trees[big], self.lo[big], self.hi[big], self.rep[small], r)
+            if len(m) and np.isfinite(m.min()):
+                self.dist[(a, b)] = float(m.min())
         self.stable: set[int] = set()
         self.valid_cache: dict[tuple, bool] = {}
         self.actions: list[dict] = []
@@ -678,7 +688,6 @@ class _Linker:
     def _merge(self, a: int, b: int, kind: str, cost: float, stable: bool = True, **extra):
         """Cluster b into cluster a (a keeps its id; the result is stable, or when not ``stable``
         is tested)."""
-        self.epoch += 1
         A, B = self.clusters[a], self.clusters.pop(b)
         A.keys, A.com, A.floor_hull, A.n_floor, A.wall_hull, A.footprint = self._union(A, B)
         A.members = A.members + B.members
@@ -757,32 +766,36 @@ class _Linker:
             self._extent[cid] = hit
         return hit[1]
 
-    def _rests_on(self, small: _Cluster, big: _Cluster) -> set[str]:
+    def _rests_on(self, small: _Cluster, big: _Cluster) -> tuple[set[str], bool]:
         """The kinds of contact (``surface``, ``edge``) by which ``small`` rests on ``big``, when the
         floor alone does not hold it (else the empty set: two views of a bookshelf whose books rest
-        on each other's boards do not rest on each other)."""
-        # the third clusters' stability counts too (standing beside big on one of them): the epoch
-        ck = (small.id, small.version, big.id, big.version, self.epoch)
-        hit = self._rests_cache.get(ck)
-        if hit is not None:                 # the fusion loop asks again for every pair after each merge
-            return set(hit)
+        on each other's boards do not rest on each other); and whether that answer depends on the
+        two clusters alone (not on which third clusters are stable now)."""
+        ck = (small.id, small.version, big.id, big.version)
+        kinds = self._rests_cache.get(ck)
+        if kinds is None:
+            bigm = set(big.members)
+            kinds = self._rests_cache[ck] = frozenset(
+                self.contacts[p][q][3] for p in small.members for q in self.contacts[p] if q in bigm)
+        if not kinds or self._floor_holds(small):
+            return set(), True
+        if kinds != {"edge"}:
+            return set(kinds), True
+        # standing beside it on one surface (the bottom edge of a view of the same box is a "top"
+        # at the counter's height), not on it: both rest on a third cluster there
         bigm = set(big.members)
-        kinds = {self.contacts[p][q][3] for p in small.members for q in self.contacts[p] if q in bigm}
-        if kinds == {"edge"}:
-            # standing beside it on one surface (the bottom edge of a view of the same box is a
-            # "top" at the counter's height), not on it: both rest on a third cluster there
-            h_big = [self.contacts[p][q][2] for p in small.members for q in self.contacts[p] if q in bigm]
-            h_other = [self.contacts[p][q][2] for p in small.members for q in self.contacts[p]
-                       if q not in bigm and self.contacts[p][q][3] == "surface"]
-            # or on the edge of a board no scan saw from above, which big stands on too
-            h_other += self._common_rest(small, big, off_floor=True)
-            tol = self.p.edge_below_m + self.p.edge_above_m
-            if h_other and all(min(abs(h - o) for o in h_other) <= tol for h in h_big):
-                kinds = set()
-        if kinds and self._floor_holds(small):
-            kinds = set()
-        self._rests_cache[ck] = frozenset(kinds)
-        return kinds
+        h_big = [self.contacts[p][q][2] for p in small.members for q in self.contacts[p] if q in bigm]
+        h_other = [self.contacts[p][q][2] for p in small.members for q in self.contacts[p]
+                   if q not in bigm and self.contacts[p][q][3] == "surface"]
+        tol = self.p.edge_below_m + self.p.edge_above_m
+
+        def beside(heights):
+            return bool(heights) and all(min(abs(h - o) for o in heights) <= tol for h in h_big)
+        if beside(h_other):                 # more heights only make it more so: settled
+            return set(), True
+        # or on the edge of a board no scan saw from above, which big stands on too: that depends
+        # on which clusters are stable now
+        return (set() if beside(h_other + self._common_rest(small, big, off_floor=True)) else {"edge"}), False
 
     def _fuse_stats(self, S: _Cluster, L: _Cluster, touching: bool) -> tuple[float, float, float]:
         """(near, footprint, cover) of the smaller S against L (module docstring), cached; near and
@@ -797,7 +810,8 @@ class _Linker:
                 # a small thing is within fuse_near_m of all that stands around it: it is another
                 # view of L only where L's voxels are its own (small_near_m)
                 small = all(self.patches[m].small for m in S.members)
-                dd, _ = ltree.query(spts, k=1, distance_upper_bound=self.p.small_near_m if small else self.p.fuse_near_m)
+                r = self.p.small_near_m if small else self.p.fuse_near_m
+                dd = _nearest_within(ltree, lpts.min(axis=0), lpts.max(axis=0), spts, r)
                 near = float(np.mean(np.isfinite(dd)))
                 foot = max(float(np.mean(points_in_polygon(spts[:, :2], lfoot))) if len(lfoot) >= 3 else 0.0,
                            float(np.mean(points_in_polygon(lpts[:, :2], sfoot))) if len(sfoot) >= 3 else 0.0)
@@ -1050,29 +1064,51 @@ class _Linker:
         """Merge stable clusters where one is a view or a part of the other (module docstring);
         returns the number of fusions."""
         n = 0
-        p = self.p
         while True:
             best = None
             for (a, b), d in self._fuse_candidates():
                 if a not in self.stable or b not in self.stable:
                     continue
-                A, B = self.clusters[a], self.clusters[b]
-                S, L = (A, B) if (len(A.keys), -A.id) <= (len(B.keys), -B.id) else (B, A)
-                rests = self._rests_on(S, L)
-                touching = d <= p.fuse_max_gap_m
-                if d > p.search_radius_m:                   # only a part hidden under the other
-                    if rests or p.fuse_hidden > 1.0:
-                        continue
-                    score = self._hidden_under(S, L) / p.fuse_hidden
-                    if score < 1.0 or (best is not None and score <= best[0]) or not self._union_stable(A, B):
-                        continue
-                    best = (score, L.id, S.id, 0.0, 0.0, 0.0)
+                found = self._fuse_score(a, b, d)
+                if found is None or (best is not None and found[0] <= best[0]):
                     continue
-                if rests and not touching:
+                score, l_id, s_id, near, foot, cover, hidden_only = found
+                S, L = self.clusters[s_id], self.clusters[l_id]
+                if not self._union_stable(self.clusters[a], self.clusters[b]):
                     continue
-                near, foot, cover = self._fuse_stats(S, L, touching)
-                if rests and near < p.fuse_view:            # rests on L and is not a view of L's surfaces
+                if not hidden_only and (self._seen_apart(S, L) or self._gap_between(S, L)):
                     continue
+                best = (score, l_id, s_id, near, foot, cover)
+            if best is None:
+                return n
+            _, into, frm, near, foot, cover = best
+            self._merge(into, frm, "fuse", 0.0, near=round(near, 4), footprint=round(foot, 4), cover=round(cover, 4))
+            n += 1
+
+    def _fuse_score(self, a: int, b: int, d: float):
+        """Whether the stable clusters a and b, MinDistance d apart, may fuse by the rules of the
+        module docstring before the vetoes: None, or (score >= 1, L's id, S's id, near, footprint,
+        cover, whether only the hidden-under rule applies).  Kept per pair while both clusters and d
+        stay as they are and the answer does not depend on the third clusters (the fusion loop
+        asks for every pair again after each merge)."""
+        A, B = self.clusters[a], self.clusters[b]
+        state = (A.version, B.version, d)
+        hit = self._score_cache.get((a, b))
+        if hit is not None and hit[0] == state:
+            return hit[1]
+        p = self.p
+        S, L = (A, B) if (len(A.keys), -A.id) <= (len(B.keys), -B.id) else (B, A)
+        rests, steady = self._rests_on(S, L)
+        touching = d <= p.fuse_max_gap_m
+        out = None
+        if d > p.search_radius_m:                   # only a part hidden under the other
+            if not rests and p.fuse_hidden <= 1.0:
+                score = self._hidden_under(S, L) / p.fuse_hidden
+                if score >= 1.0:
+                    out = (score, L.id, S.id, 0.0, 0.0, 0.0, True)
+        elif touching or not rests:
+            near, foot, cover = self._fuse_stats(S, L, touching)
+            if not (rests and near < p.fuse_view):  # resting on L, S must be a view of L's surfaces
                 score = max(near / p.fuse_near if touching else 0.0,
                             foot / p.fuse_footprint if touching else 0.0,
                             cover / p.fuse_cover if not rests else 0.0)
@@ -1080,16 +1116,11 @@ class _Linker:
                     score = 1.0
                 if score < 1.0 and not rests and p.fuse_hidden <= 1.0:
                     score = max(score, self._hidden_under(S, L) / p.fuse_hidden)
-                if score < 1.0 or (best is not None and score <= best[0]):
-                    continue
-                if not self._union_stable(A, B) or self._seen_apart(S, L) or self._gap_between(S, L):
-                    continue
-                best = (score, L.id, S.id, near, foot, cover)
-            if best is None:
-                return n
-            _, into, frm, near, foot, cover = best
-            self._merge(into, frm, "fuse", 0.0, near=round(near, 4), footprint=round(foot, 4), cover=round(cover, 4))
-            n += 1
+                if score >= 1.0:
+                    out = (score, L.id, S.id, near, foot, cover, False)
+        if steady:
+            self._score_cache[(a, b)] = (state, out)
+        return out
 
     def _fuse_candidates(self):
         """The pairs of stable clusters that fusion looks at, with their MinDistance: those within
