@@ -21,6 +21,7 @@ from conftest import ROOT
 from quake_addon.recon import evaluation
 from quake_addon.recon.inputs import ReconError
 from quake_addon.recon.pipeline import ReconParams, reconstruct
+from quake_addon.recon.stability_linking import link_patches
 from quake_addon.scene_model import load_scene_model, read_mesh, read_mesh_data
 from recon_fixtures import recon_clouds
 from session_fixtures import session_cache_root
@@ -227,17 +228,35 @@ def test_patches_made_in_worker_processes_are_the_serial_ones(tiny3, recon):
     poses = [frame.room_from_aligned @ W for W in align.poses]
     assert pipeline._use_second_process(ReconParams(), len(scans))       # the worker path is taken
     lines = []
-    apart = pipeline._scan_patches_of(scans, poses, frame, ReconParams(), lines.append)
-    here = pipeline._scan_patches_of(scans, poses, frame, ReconParams(second_process=False), lambda _: None)
-    assert not any("failed" in line for line in lines) and len(lines) == len(scans)
-    assert [len(a) for a in apart] == [len(h) for h in here] and sum(map(len, here)) > 0
-    for a, h in zip((p for f in apart for p in f), (p for f in here for p in f)):
-        assert a.key == h.key and a.small == h.small and a.apart == h.apart
-        assert np.array_equal(a.points, h.points) and np.array_equal(a.normals, h.normals)
-        assert np.array_equal(a.colours, h.colours) and np.array_equal(a.blind, h.blind)
-        for x, y in ((a.surfaces, h.surfaces), (a.unseen_tops, h.unseen_tops)):
-            assert [s.height for s in x] == [s.height for s in y]
-            assert all(np.array_equal(s.polygon, t.polygon) for s, t in zip(x, y))
+    workers = pipeline._Workers(lines.append)
+    try:
+        apart = pipeline._scan_patches_of(scans, poses, frame, ReconParams(), lines.append, workers)
+        here = pipeline._scan_patches_of(scans, poses, frame, ReconParams(), lambda _: None)
+        assert not any("failed" in line for line in lines) and len(lines) == len(scans)
+        assert [len(a) for a in apart] == [len(h) for h in here] and sum(map(len, here)) > 0
+        for a, h in zip((p for f in apart for p in f), (p for f in here for p in f)):
+            assert a.key == h.key and a.small == h.small and a.apart == h.apart
+            assert np.array_equal(a.points, h.points) and np.array_equal(a.normals, h.normals)
+            assert np.array_equal(a.colours, h.colours) and np.array_equal(a.blind, h.blind)
+            for x, y in ((a.surfaces, h.surfaces), (a.unseen_tops, h.unseen_tops)):
+                assert [s.height for s in x] == [s.height for s in y]
+                assert all(np.array_equal(s.polygon, t.polygon) for s, t in zip(x, y))
+        # the same workers then make the objects' models: the ones made here, in threads
+        frame_xy, height = frame.polygon, frame.height
+        objects = link_patches([p for f in here for p in f], frame_xy, height, ReconParams().linking).objects
+        assert len(objects) > 1
+        lines.clear()
+        there = pipeline._object_models(objects, ReconParams(), lines.append, workers)
+        assert workers.pool is not None and not any("failed" in line for line in lines)
+    finally:
+        workers.close()
+    local = pipeline._object_models(objects, ReconParams(), lambda _: None)
+    assert sorted(there) == sorted(local) == sorted(o.id for o in objects)
+    for oid, m in there.items():
+        n = local[oid]
+        for name in ("vertices", "faces", "uv", "texture", "closed_vertices"):
+            assert np.array_equal(getattr(m, name), getattr(n, name)), (oid, name)
+        assert m.mass == n.mass and m.colliders["aabb_union"] == n.colliders["aabb_union"]
 
 
 def test_a_second_process_that_breaks_leaves_the_shell_to_this_one(tiny3, recon, tmp_path, monkeypatch):

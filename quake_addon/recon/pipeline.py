@@ -82,10 +82,10 @@ class ReconParams:
     measure them; the defaults are those of the virtual rooms' floors); ``collider_thickness_m``:
     thickness of the wall, floor and ceiling slabs (thick enough that nothing tunnels through).
     ``merged_sample_m``: the merged cloud's averaging grid (frame extraction, plots, PLY).
-    ``second_process``: extract the scans' patches in two worker processes, then detect the
-    lights and texture the shell in a second process while this one links the patches and makes
-    the objects' models (the same result; :func:`_scan_patches_of`, :class:`_RoomStagesJob`),
-    from ``second_process_min_scans`` scans on (starting a process and handing it the scans eats
+    ``second_process``: extract the scans' patches and make the objects' models in two worker
+    processes, and detect the lights and texture the shell in a third one while this one links
+    the patches (the same result; :class:`_Workers`, :class:`_RoomStagesJob`), from
+    ``second_process_min_scans`` scans on (starting a process and handing it the scans eats
     what a room of two scans would gain) and on a machine of two cores or more.
     """
 
@@ -210,44 +210,113 @@ def _write_scene(out: Path, scans: Sequence[ScanInput], align: AlignmentResult, 
     return scene
 
 
-def _scan_patches_of(scans, poses, frame: RoomFrame, params: ReconParams, say) -> list[list]:
-    """Every scan's patches (3.3.5), in the scans' order.  Each scan's are its own business: in
-    two worker processes when ``params.second_process`` holds for these scans (spawned with one
-    thread per pool, the scans handed over without their cached panoramas), else here; when no
-    process can be had, or one dies, what is missing is done here (the same result either way)."""
+class _Workers:
+    """Two spawned worker processes for the objects stage's independent jobs: the scans' patches,
+    then the objects' models (each job's result depends on its inputs alone, so it is the same
+    wherever it runs).  Spawned, not forked (the parent's thread pools do not survive a fork),
+    each with one thread per pool (:data:`SECOND_PROCESS_THREADS`: two processes share the two
+    cores); the processes start with the first jobs and stay for the next ones.  When none can be
+    started, or one dies, :meth:`run` leaves the jobs it could not finish to the caller."""
+
+    def __init__(self, say):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        self.say, self.pool = say, None
+        try:
+            self.pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
+        except OSError as e:
+            say(f"no worker processes ({e}); the objects stage here")
+
+    def run(self, what: str, fn, jobs: Sequence[tuple], done: Callable[[int, object], None]) -> None:
+        """``fn(*job)`` for every job in the workers, ``done(k, result)`` for each as it comes back
+        (in order); the jobs not delivered when the workers fail are left to the caller."""
+        from concurrent.futures.process import BrokenProcessPool
+        if self.pool is None:
+            return
+        try:
+            with _thread_environment(SECOND_PROCESS_THREADS):      # the processes start on submit
+                futures = [self.pool.submit(fn, *job) for job in jobs]
+            for k, fut in enumerate(futures):
+                done(k, fut.result())
+        except (OSError, BrokenProcessPool) as e:
+            self.say(f"{what}: worker processes failed ({type(e).__name__}); the rest here")
+            self.close()
+        except BaseException:                           # a job's error, an interrupt: stop the others now
+            self.abandon()
+            raise
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.pool = None
+
+    def abandon(self) -> None:
+        """Stop the workers at once (their work is not wanted)."""
+        _terminate_pool(self.pool)
+        self.pool = None
+
+
+def _scan_patches_of(scans, poses, frame: RoomFrame, params: ReconParams, say,
+                     workers: _Workers | None = None) -> list[list]:
+    """Every scan's patches (3.3.5), in the scans' order: in the ``workers`` when there are (the
+    scans handed over without their cached panoramas), else here; what the workers did not
+    deliver is done here (the same result either way)."""
     t0 = time.perf_counter()
     found: list = [None] * len(scans)
 
-    def done(k: int) -> None:
-        say(f"patches: {scans[k].name}: {len(found[k])} ({sum(f is not None for f in found)}/{len(scans)}, "
+    def done(k: int, result) -> None:
+        found[k] = result
+        say(f"patches: {scans[k].name}: {len(result)} ({sum(f is not None for f in found)}/{len(scans)}, "
             f"{time.perf_counter() - t0:.1f} s)")
-    if _use_second_process(params, len(scans)):
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-        from concurrent.futures.process import BrokenProcessPool
-        pool = None
-        try:
-            pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
-            with _thread_environment(SECOND_PROCESS_THREADS):
-                futures = [pool.submit(scan_patches, dataclasses.replace(scan), np.asarray(T), frame.polygon,
-                                       frame.height, params.patches) for scan, T in zip(scans, poses)]
-            for k, fut in enumerate(futures):
-                found[k] = fut.result()
-                done(k)
-        except (OSError, BrokenProcessPool) as e:
-            say(f"patches: worker processes failed ({type(e).__name__}); the rest here")
-        except BaseException:                           # a scan's error, an interrupt: stop the others now
-            _terminate_pool(pool)
-            pool = None
-            raise
-        finally:
-            if pool is not None:
-                pool.shutdown(wait=True, cancel_futures=True)
+    if workers is not None:
+        workers.run("patches", scan_patches, [(dataclasses.replace(scan), np.asarray(T), frame.polygon, frame.height,
+                                               params.patches) for scan, T in zip(scans, poses)], done)
     for k, (scan, T) in enumerate(zip(scans, poses)):
         if found[k] is None:
-            found[k] = scan_patches(scan, T, frame.polygon, frame.height, params.patches)
-            done(k)
+            done(k, scan_patches(scan, T, frame.polygon, frame.height, params.patches))
     return found
+
+
+def _model_jobs(objects, params: ReconParams) -> list[tuple]:
+    """:func:`make_object_model`'s arguments per object: an object's points are its patches'
+    points, one after the other (index ranges per patch)."""
+    jobs = []
+    for obj in objects:
+        bounds = np.cumsum([0] + list(obj.patch_points))
+        per_patch = [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+        jobs.append((obj.points, obj.normals, obj.colours, per_patch, params.objects))
+    return jobs
+
+
+def _model_cost(obj, params: ObjectParams) -> float:
+    """A rough measure of an object's model work: its kernel field's voxels (the grid is capped)
+    and its points (the texture's colours)."""
+    m = params.mesh
+    cells = float(np.prod(np.ptp(obj.points, axis=0) + 2 * (m.cutoff_m + m.voxel_m))) / m.voxel_m ** 3
+    return min(cells, float(m.max_grid_cells)) + len(obj.points)
+
+
+def _object_models(objects, params: ReconParams, say, workers: _Workers | None = None) -> dict:
+    """Thesis 3.3.8 for every object (:func:`make_object_model`), the costliest first so that
+    neither worker waits for the other at the end: in the ``workers`` when there are, else here
+    in two threads (the fields, marching cubes and decimation mostly run outside the GIL).  Each
+    object's model is computed alone, so the result does not depend on where."""
+    t0 = time.perf_counter()
+    order = sorted(objects, key=lambda o: (-_model_cost(o, params.objects), o.id))
+    jobs = _model_jobs(order, params)
+    models: dict = {}
+
+    def done(k: int, model) -> None:
+        models[order[k].id] = model
+        say(f"objects: {order[k].id}: {len(order[k].points):,} points, {model.triangle_count} triangles "
+            f"({len(models)}/{len(order)}, {time.perf_counter() - t0:.1f} s)")
+    if workers is not None and len(order) > 1:
+        workers.run("objects", make_object_model, jobs, done)
+    rest = [k for k, obj in enumerate(order) if obj.id not in models]
+    with ThreadPoolExecutor(max_workers=max(1, min(2, os.cpu_count() or 1))) as pool:
+        for k, model in zip(rest, pool.map(lambda k: make_object_model(*jobs[k]), rest)):
+            done(k, model)
+    return models
 
 
 def _terminate_pool(pool) -> None:
@@ -270,35 +339,27 @@ def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: 
     so the scene in place keeps its files until the new scene.json replaces it).  ``after_patches``
     is called once the patches are made (the lights and shell start beside the rest)."""
     t0 = time.perf_counter()
-    patches = [p for found in _scan_patches_of(scans, poses, frame, params, say) for p in found]
-    t_patches = time.perf_counter() - t0
-    if after_patches is not None:
-        after_patches()
-    t1 = time.perf_counter()
-    link = link_patches(patches, frame.polygon, frame.height, params.linking, progress=say)
-    t_link = time.perf_counter() - t1
+    workers = _Workers(say) if _use_second_process(params, len(scans)) else None
+    try:
+        patches = [p for found in _scan_patches_of(scans, poses, frame, params, say, workers) for p in found]
+        t_patches = time.perf_counter() - t0
+        if after_patches is not None:
+            after_patches()
+        t1 = time.perf_counter()
+        link = link_patches(patches, frame.polygon, frame.height, params.linking, progress=say)
+        t_link = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        models = _object_models(link.objects, params, say, workers)
+    except BaseException:
+        if workers is not None:
+            workers.abandon()
+        raise
+    if workers is not None:
+        workers.close()
     plots.plot_objects(link.objects, background, out / PLOTS / "objects.png")
     folder = f"{OBJECTS}/{key[:12]}"
     staging = out / folder
     shutil.rmtree(staging, ignore_errors=True)
-    t2 = time.perf_counter()
-
-    def model_of(obj):
-        # an object's points are its patches' points, one after the other: index ranges per patch
-        bounds = np.cumsum([0] + list(obj.patch_points))
-        per_patch = [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
-        return make_object_model(obj.points, obj.normals, obj.colours, per_patch, params.objects)
-
-    # objects are independent, and their fields, marching cubes and decimation mostly run outside
-    # the GIL: two threads (the largest first, so that neither waits for the other at the end);
-    # each object's model is computed alone, so the result does not depend on the threads
-    order = sorted(link.objects, key=lambda o: (-len(o.points), o.id))
-    models = {}
-    with ThreadPoolExecutor(max_workers=max(1, min(2, os.cpu_count() or 1))) as pool:
-        for k, (obj, model) in enumerate(zip(order, pool.map(model_of, order))):
-            models[obj.id] = model
-            say(f"objects: {obj.id}: {len(obj.points):,} points, {model.triangle_count} triangles "
-                f"({k + 1}/{len(order)}, {time.perf_counter() - t2:.1f} s)")
     seating = {}
     # lowest first: a box is then seated on a desk that already stands on the floor, at the height
     # of the desk's own collider top under the box, and the desk gets a surface there

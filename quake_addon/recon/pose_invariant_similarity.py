@@ -95,7 +95,12 @@ def _sums(inv: np.ndarray, m: int, values) -> np.ndarray:
 
 def similarity_distance(a: VoxelFeatures, b: VoxelFeatures, params: SimilarityParams = SimilarityParams()):
     """Eq. 3.6 over the voxels both occupy: (d, M).  d = ∞ below ``min_overlap_voxels``."""
-    _, ia, ib = np.intersect1d(a.keys, b.keys, assume_unique=True, return_indices=True)
+    # both key lists are sorted and unique: b's keys looked up in a's (intersect1d's indices, in
+    # the same order, without sorting both lists together)
+    ia = np.searchsorted(a.keys, b.keys)
+    hit = a.keys[np.minimum(ia, max(len(a.keys) - 1, 0))] == b.keys if len(a.keys) else np.zeros(len(b.keys), bool)
+    ib = np.flatnonzero(hit)
+    ia = ia[ib]
     m = len(ia)
     if m < max(1, params.min_overlap_voxels):
         return float("inf"), m
