@@ -93,6 +93,14 @@ def test_similarity_recovers_a_known_turn_and_shift(tiny3_scans):
     assert np.linalg.norm(err[:3, 3]) < 0.3
     assert D[0, 1] == D[1, 0] and np.allclose(T[1, 0], invert_transform(T[0, 1]))
     assert len(cand[(0, 1)]) == 3 and np.allclose(cand[(0, 1)][0], T[0, 1])
+    # two blocks of rotations (as two worker processes run them) give the same matrix bit for bit
+    jobs = []
+    split = similarity_matrix([(p, n, s.cloud.colors), (q, nq, s.cloud.colors)],
+                              workers=lambda fn, args: jobs.append(len(args)) or [fn(*a) for a in args])
+    assert jobs == [2]
+    for a, b in zip((D, T, M), split[:3]):
+        assert np.array_equal(a, b)
+    assert all(np.array_equal(x, y) for k in cand for x, y in zip(cand[k], split[3][k]))
 
 
 def test_similarity_distance_is_zero_for_identical_voxels_and_grows_with_disagreement():

@@ -227,6 +227,17 @@ class _Workers:
         except OSError as e:
             say(f"no worker processes ({e}); the objects stage here")
 
+    def warm(self) -> None:
+        """Start the processes now, each importing the reconstruction (while this one reads and
+        levels the scans), so that the first jobs do not wait for them."""
+        self.run("workers", _preload, [(), ()], lambda k, pid: None)
+
+    def map(self, what: str, fn, jobs: Sequence[tuple]) -> list:
+        """``[fn(*job) for job in jobs]``, in the workers; what they do not deliver, here."""
+        out: dict = {}
+        self.run(what, fn, jobs, out.__setitem__)
+        return [out[k] if k in out else fn(*job) for k, job in enumerate(jobs)]
+
     def run(self, what: str, fn, jobs: Sequence[tuple], done: Callable[[int, object], None]) -> None:
         """``fn(*job)`` for every job in the workers, ``done(k, result)`` for each as it comes back
         (in order); the jobs not delivered when the workers fail are left to the caller."""
@@ -254,6 +265,12 @@ class _Workers:
         """Stop the workers at once (their work is not wanted)."""
         _terminate_pool(self.pool)
         self.pool = None
+
+
+def _preload() -> int:
+    """A worker's first job: import what its later jobs need (d_inv, patches, object models)."""
+    from . import object_collider, patch_extraction, pose_invariant_similarity  # noqa: F401
+    return os.getpid()
 
 
 def _scan_patches_of(scans, poses, frame: RoomFrame, params: ReconParams, say,
@@ -328,34 +345,43 @@ def _terminate_pool(pool) -> None:
     pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _use_second_process(params: ReconParams, n_scans: int) -> bool:
-    return bool(params.second_process and (os.cpu_count() or 1) >= 2 and n_scans >= params.second_process_min_scans)
-
-
-def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: ReconParams, say,
-                   background: np.ndarray, after_patches: Callable[[], None] | None = None) -> dict:
-    """Thesis 3.3.5 (patches per scan), 3.3.6 (stable clusters of all scans' patches), 3.3.8 (mesh,
-    texture, collider, mass per object), written into ``OBJECTS/<key>/`` (a new folder per result,
-    so the scene in place keeps its files until the new scene.json replaces it).  ``after_patches``
-    is called once the patches are made (the lights and shell start beside the rest)."""
-    t0 = time.perf_counter()
-    workers = _Workers(say) if _use_second_process(params, len(scans)) else None
+@contextlib.contextmanager
+def _workers_for(params: ReconParams, n_scans: int, say):
+    """:class:`_Workers` for one reconstruction when ``params.second_process`` holds for these
+    scans (else None): closed at the end, stopped at once on an error or an interrupt."""
+    workers = _Workers(say) if _use_second_process(params, n_scans) else None
     try:
-        patches = [p for found in _scan_patches_of(scans, poses, frame, params, say, workers) for p in found]
-        t_patches = time.perf_counter() - t0
-        if after_patches is not None:
-            after_patches()
-        t1 = time.perf_counter()
-        link = link_patches(patches, frame.polygon, frame.height, params.linking, progress=say)
-        t_link = time.perf_counter() - t1
-        t2 = time.perf_counter()
-        models = _object_models(link.objects, params, say, workers)
+        yield workers
     except BaseException:
         if workers is not None:
             workers.abandon()
         raise
     if workers is not None:
         workers.close()
+
+
+def _use_second_process(params: ReconParams, n_scans: int) -> bool:
+    return bool(params.second_process and (os.cpu_count() or 1) >= 2 and n_scans >= params.second_process_min_scans)
+
+
+def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: ReconParams, say,
+                   background: np.ndarray, after_patches: Callable[[], None] | None = None,
+                   workers: _Workers | None = None) -> dict:
+    """Thesis 3.3.5 (patches per scan), 3.3.6 (stable clusters of all scans' patches), 3.3.8 (mesh,
+    texture, collider, mass per object), written into ``OBJECTS/<key>/`` (a new folder per result,
+    so the scene in place keeps its files until the new scene.json replaces it).  ``after_patches``
+    is called once the patches are made (the lights and shell start beside the rest); ``workers``
+    make the patches and the models when given."""
+    t0 = time.perf_counter()
+    patches = [p for found in _scan_patches_of(scans, poses, frame, params, say, workers) for p in found]
+    t_patches = time.perf_counter() - t0
+    if after_patches is not None:
+        after_patches()
+    t1 = time.perf_counter()
+    link = link_patches(patches, frame.polygon, frame.height, params.linking, progress=say)
+    t_link = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    models = _object_models(link.objects, params, say, workers)
     plots.plot_objects(link.objects, background, out / PLOTS / "objects.png")
     folder = f"{OBJECTS}/{key[:12]}"
     staging = out / folder
@@ -505,7 +531,7 @@ class _RoomStagesJob:
 
 def _objects(out: Path, frame: RoomFrame, params: ReconParams, align: AlignmentResult, scans, cache,
              summary: dict, say, shown, k_frame: str, k_align: str,
-             after_patches: Callable[[], None] | None = None) -> dict:
+             after_patches: Callable[[], None] | None = None, workers: _Workers | None = None) -> dict:
     """The objects stage (3.3.5-3.3.8), reused when its key matches; ``after_patches`` is called
     once the patches are made, or at once when the stage is reused."""
     t0 = time.perf_counter()
@@ -520,7 +546,7 @@ def _objects(out: Path, frame: RoomFrame, params: ReconParams, align: AlignmentR
     else:
         cached = None
         objects = _objects_stage(out, k_obj, scans, [frame.room_from_aligned @ W for W in align.poses],
-                                 frame, params, say, shown, after_patches)
+                                 frame, params, say, shown, after_patches, workers)
         cache.put("objects", k_obj, objects)
     summary["stages"]["objects"] = {"reused": cached is not None, "seconds": round(time.perf_counter() - t0, 3),
                                     "metrics": {"objects": len(objects["objects"]),
@@ -552,7 +578,7 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
     summary: dict = {"out": str(out), "scans": [s.name for s in scans], "stages": {}}
     scan_inputs = [f"{s.name}: {s.source} (key {s.key})" for s in scans]
     input_key = _key([(s.name, s.key) for s in scans])
-    with open(out / ".lock", "w") as lock:
+    with open(out / ".lock", "w") as lock, _workers_for(params, len(scans), say) as workers:
         fcntl.flock(lock, fcntl.LOCK_EX)
         for d in (out, out / CACHE, out / PLOTS, out / "meshes", out / "textures", out / OBJECTS):
             remove_stale_temporaries(d)
@@ -568,7 +594,10 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
         else:
             if len(scans) < 2:
                 say("align: one scan only: nothing to align")
-            align = align_scans(scans, params.alignment, progress=say)
+            if workers is not None:
+                workers.warm()
+            align = align_scans(scans, params.alignment, progress=say,
+                                workers=None if workers is None else lambda fn, jobs: workers.map("d_inv", fn, jobs))
             cache.put("align", k_align, align.to_dict())
         summary["stages"]["align"] = {"reused": cached is not None, "seconds": round(time.perf_counter() - t0, 3),
                                       "metrics": align.metrics(), "suspicious": align.suspicious}
@@ -646,7 +675,7 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
             if with_objects:
                 # the patches first, on both cores; then the lights and shell beside linking and models
                 objects = _objects(out, frame, params, align, scans, cache, summary, say, shown, k_frame, k_align,
-                                   after_patches=start_room_job if beside else None)
+                                   after_patches=start_room_job if beside else None, workers=workers)
         except BaseException:
             if room_job is not None:            # an error here: the lights and shell are not wanted
                 room_job.abandon()

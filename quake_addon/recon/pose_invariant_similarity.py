@@ -30,20 +30,20 @@ discriminative (no colours, normals estimated from sparse real scans, much clutt
 doors and windows) the arg-min can be a wrong rotation while a runner-up is right; fine alignment
 then refines each hypothesis and keeps the one with the best ICP fitness.
 
-The rotated, centred and binned copies of every cloud are computed once and reused for every
-pair, so the all-pairs matrix costs N · k_rot binnings plus N² · k_rot sorted-key intersections.
+The rotated, centred and binned copies of every cloud are computed once and compared with every
+other cloud, so the all-pairs matrix costs N · k_rot binnings plus N² · k_rot sorted-key lookups;
+two halves of the rotations can run in two processes (:func:`similarity_block`).
 """
 from __future__ import annotations
 
 import dataclasses
-import os
 
 import numpy as np
 
 from ..geometry import invert_transform, rigid_transform, rot_z_batch
 
 __all__ = ["SimilarityParams", "VoxelFeatures", "voxel_features", "similarity_distance", "downsample",
-           "centre_of", "similarity_matrix"]
+           "centre_of", "similarity_block", "similarity_matrix"]
 
 _BIAS = 1 << 20            # voxel indices within ±2^20 (±157 km at 15 cm) pack into one int64
 
@@ -137,7 +137,29 @@ def centre_of(points: np.ndarray, percentile: float = 0.5, sample: int = 8000) -
     return (lo + hi) / 2.0
 
 
-def similarity_matrix(clouds, params: SimilarityParams = SimilarityParams(), progress=None):
+def similarity_block(samples, first: int, stop: int, params: SimilarityParams = SimilarityParams()):
+    """Eq. 3.6 for every pair (i < j) and the rotations k = first .. stop - 1 of the second cloud
+    (Eq. 3.10, 3.12): ``(d (n, n, m), common voxels (n, n, m), centres (n, m, 3))`` with m = stop -
+    first and ``centres[j, k]`` the centre of cloud j's k-th rotated copy (Eq. 3.11).  ``samples``:
+    the clouds as :func:`downsample` gave them.  Blocks of rotations are independent: the worker
+    processes split them (their results are tiny, the binned copies are not)."""
+    n, m, s = len(samples), stop - first, params.voxel_m
+    R = rot_z_batch(2.0 * np.pi * np.arange(first + 1, stop + 1) / params.k_rot)       # k = 1..k_rot
+    base = [voxel_features(p - centre_of(p, params.bbox_percentile), nn, c, s) for p, nn, c in samples]
+    d = np.full((n, n, m), np.inf)
+    common = np.zeros((n, n, m), dtype=np.int64)
+    centres = np.zeros((n, m, 3))
+    for j, (p, nn, c) in enumerate(samples):
+        for k in range(m):
+            pk, nk = p @ R[k].T, nn @ R[k].T
+            centres[j, k] = centre_of(pk, params.bbox_percentile)
+            fjk = voxel_features(pk - centres[j, k], nk, c, s)
+            for i in range(j):
+                d[i, j, k], common[i, j, k] = similarity_distance(base[i], fjk, params)
+    return d, common, centres
+
+
+def similarity_matrix(clouds, params: SimilarityParams = SimilarityParams(), progress=None, workers=None):
     """d_inv for every pair of ceiling-aligned clouds and the arg-min transforms.
 
     ``clouds``: a list of (points, normals, colours or None).  Returns ``(D, T, overlap,
@@ -145,58 +167,50 @@ def similarity_matrix(clouds, params: SimilarityParams = SimilarityParams(), pro
     rotates the second cloud), T (n, n, 4, 4) with P_i ≈ T[i, j] · P_j (T[j, i] its inverse), the
     number of common voxels of each chosen match, and per ordered pair the transforms of the
     ``candidates`` best rotations at least ``candidate_separation`` steps apart (the arg-min
-    first), which the fine alignment tries in turn.
+    first), which the fine alignment tries in turn.  ``workers``: a ``map(fn, jobs) -> results``
+    that runs :func:`similarity_block` jobs elsewhere (two blocks of rotations), or None (here).
     """
     n = len(clouds)
-    s = params.voxel_m
-    angles = 2.0 * np.pi * np.arange(1, params.k_rot + 1) / params.k_rot     # k = 1..k_rot (Eq. 3.10)
+    K = params.k_rot
+    angles = 2.0 * np.pi * np.arange(1, K + 1) / K     # k = 1..k_rot (Eq. 3.10)
     R = rot_z_batch(angles)
-    def binned(cloud):
-        p, nn, c = downsample(*cloud, params.sample_m)
-        ci = centre_of(p, params.bbox_percentile)
-        copies = []
-        for k in range(params.k_rot):
-            pk, nk = p @ R[k].T, nn @ R[k].T
-            ck = centre_of(pk, params.bbox_percentile)
-            copies.append((voxel_features(pk - ck, nk, c, s), ck))
-        return (voxel_features(p - ci, nn, c, s), ci), copies
-
-    # the clouds are independent: two threads (numpy sorts and bincounts release the GIL)
-    from concurrent.futures import ThreadPoolExecutor
-    with ThreadPoolExecutor(max_workers=max(1, min(2, os.cpu_count() or 1))) as pool:
-        done = list(pool.map(binned, clouds))
-    base = [d[0] for d in done]
-    rotated = [d[1] for d in done]
+    samples = [downsample(*cloud, params.sample_m) for cloud in clouds]
+    if workers is not None and K > 1:
+        half = K // 2
+        blocks = workers(similarity_block, [(samples, 0, half, params), (samples, half, K, params)])
+    else:
+        blocks = [similarity_block(samples, 0, K, params)]
+    dist = np.concatenate([b[0] for b in blocks], axis=2)
+    common = np.concatenate([b[1] for b in blocks], axis=2)
+    centres = np.concatenate([b[2] for b in blocks], axis=1)
     if progress:
-        progress(f"similarity: binned {n} clouds x {params.k_rot} rotations")
+        progress(f"similarity: {n} clouds x {K} rotations binned and compared")
+    base_centre = [centre_of(p, params.bbox_percentile) for p, _, _ in samples]
     D = np.full((n, n), np.inf)
     T = np.tile(np.eye(4), (n, n, 1, 1))
     M = np.zeros((n, n), dtype=np.int64)
     candidates: dict[tuple[int, int], list[np.ndarray]] = {}
     for i in range(n):
-        fi, ci = base[i]
-        D[i, i], M[i, i] = 0.0, len(fi.keys)
+        ci = base_centre[i]
+        D[i, i], M[i, i] = 0.0, len(voxel_features(samples[i][0] - ci, samples[i][1], None, params.voxel_m).keys)
         for j in range(i + 1, n):
-            dk = np.full(params.k_rot, np.inf)
-            mk = np.zeros(params.k_rot, dtype=np.int64)
-            for k, (fjk, _) in enumerate(rotated[j]):
-                dk[k], mk[k] = similarity_distance(fi, fjk, params)
+            dk, mk = dist[i, j], common[i, j]
             order = [k for k in np.argsort(dk, kind="stable") if np.isfinite(dk[k])]
             if not order:
                 continue
             k = order[0]
             D[i, j] = D[j, i] = dk[k]
             M[i, j] = M[j, i] = mk[k]
-            T[i, j] = rigid_transform(R[k], ci - rotated[j][k][1])
+            T[i, j] = rigid_transform(R[k], ci - centres[j, k])
             T[j, i] = invert_transform(T[i, j])
             # the next-best rotations that are not neighbours of a better one: hypotheses for ICP
             picked: list[int] = []
             for k in order:
-                if all(min(abs(k - q), params.k_rot - abs(k - q)) >= params.candidate_separation for q in picked):
+                if all(min(abs(k - q), K - abs(k - q)) >= params.candidate_separation for q in picked):
                     picked.append(k)
                 if len(picked) >= params.candidates:
                     break
-            cand = [rigid_transform(R[k], ci - rotated[j][k][1]) for k in picked]
+            cand = [rigid_transform(R[k], ci - centres[j, k]) for k in picked]
             candidates[(i, j)] = cand
             candidates[(j, i)] = [invert_transform(c) for c in cand]
     return D, T, M, candidates

@@ -100,8 +100,10 @@ def _say(progress, line):
 
 
 def align_scans(scans: Sequence[ScanInput], params: AlignmentParams = AlignmentParams(),
-                progress: Callable[[str], None] | None = None) -> AlignmentResult:
-    """Run ceiling alignment, d_inv, the pose tree with ICP and the pose graph (module docstring)."""
+                progress: Callable[[str], None] | None = None, workers=None) -> AlignmentResult:
+    """Run ceiling alignment, d_inv, the pose tree with ICP and the pose graph (module docstring).
+    ``workers``: a ``map(fn, jobs)`` that runs d_inv's blocks of rotations in other processes
+    (:func:`~.pose_invariant_similarity.similarity_matrix`), or None (here)."""
     n = len(scans)
     names = [s.name for s in scans]
     if params.root is not None and params.root not in names:
@@ -132,7 +134,7 @@ def align_scans(scans: Sequence[ScanInput], params: AlignmentParams = AlignmentP
 
     # 2. d_inv (Eq. 3.6-3.12)
     t0 = time.perf_counter()
-    D, T_coarse, M, hypotheses = similarity_matrix(aligned, params.similarity, progress=progress)
+    D, T_coarse, M, hypotheses = similarity_matrix(aligned, params.similarity, progress=progress, workers=workers)
     secs["similarity"] = round(time.perf_counter() - t0, 3)
     _say(progress, f"align: d_inv for {n * (n - 1) // 2} pairs x {params.similarity.k_rot} rotations "
                    f"({secs['similarity']:.1f} s)")
