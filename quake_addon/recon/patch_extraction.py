@@ -429,17 +429,18 @@ def deform_room_mesh(vertices, faces, points, params: PatchParams = PatchParams(
     A = _umbrella(f, len(V0))
 
     # the points that pull: near the undeformed mesh, normal agreeing with the nearest triangle's
-    q, prim, _ = _closest(V0, f, P32)
+    q, prim, uv0 = _closest(V0, f, P32)
     pull = np.einsum("ij,ij->i", pts - q, pts - q) < cap2
     if use_normals:
         pull &= np.einsum("ij,ij->i", nrm, _face_normals(V0, f)[prim]) >= params.normal_cos
     pts, P32 = pts[pull], P32[pull]
+    first = (q[pull], prim[pull], uv0[pull])        # the undeformed mesh's answer for them, kept
     rest = float(np.count_nonzero(~pull)) * cap2
     if len(pts) == 0:                                   # nothing near the room's surfaces: nothing to fit
         return V0.copy(), np.array([rest])
 
-    def evaluate(V):
-        q, prim, uv = _closest(V, f, P32)
+    def evaluate(V, closest=None):
+        q, prim, uv = _closest(V, f, P32) if closest is None else closest
         r = pts - q
         d2 = np.einsum("ij,ij->i", r, r)
         ok = np.ones(len(pts), dtype=bool)
@@ -447,7 +448,7 @@ def deform_room_mesh(vertices, faces, points, params: PatchParams = PatchParams(
         return J, ok, r, prim, uv
 
     D = np.zeros_like(V0)
-    J, ok, r, prim, uv = evaluate(V0)
+    J, ok, r, prim, uv = evaluate(V0, first)
     history = [J]
     alpha = float(params.step)
     for _ in range(int(params.iterations)):
@@ -557,10 +558,7 @@ def euclidean_clusters(points, tolerance: float = 0.02, min_points: int = 100, m
         r = np.asarray(radii, dtype=np.float64)
         far = np.flatnonzero(r > float(tolerance))
         if len(far):
-            nb = tree.query_ball_point(pts[far], r[far], return_sorted=False)
-            cnt = np.fromiter((len(x) for x in nb), dtype=np.int64, count=len(nb))
-            j = np.fromiter((k for x in nb for k in x), dtype=np.int64, count=int(cnt.sum()))
-            i = np.repeat(far, cnt)
+            i, j = _neighbours_within(tree, pts, far, r[far])
             extra = np.column_stack([np.minimum(i, j), np.maximum(i, j)])[i != j]
             if normals is not None and normal_cos > -1.0 and len(extra):
                 # only neighbours on one smooth surface: normals alike, each in the other's plane
@@ -595,6 +593,26 @@ def euclidean_clusters(points, tolerance: float = 0.02, min_points: int = 100, m
     relabel = np.full(len(sizes), -1, dtype=np.int64)
     relabel[kept] = np.arange(len(kept))
     return relabel[comp]
+
+
+def _neighbours_within(tree, pts: np.ndarray, which: np.ndarray, radii: np.ndarray, k: int = 32):
+    """Every pair (i, j) with i in ``which`` and point j within ``radii`` of it (j = i included):
+    ``tree.query_ball_point`` as arrays.  The ``k`` nearest in one vectorised query answer every
+    point whose k-th nearest lies beyond its radius; the few others are asked for all of theirs."""
+    k = min(k, len(pts))
+    bound = np.nextafter(float(np.max(radii)), np.inf) if len(radii) else 0.0      # the radius itself counts
+    d, nb = tree.query(pts[which], k=k, distance_upper_bound=bound)
+    d, nb = d.reshape(len(which), k), nb.reshape(len(which), k)
+    inside = d <= radii[:, None]
+    full = inside[:, -1]                      # maybe more than k within the radius: ask for all
+    rows, cols = np.nonzero(inside & ~full[:, None])
+    i, j = [which[rows]], [nb[rows, cols]]
+    if np.any(full):
+        more = tree.query_ball_point(pts[which[full]], radii[full], return_sorted=False)
+        cnt = np.fromiter((len(x) for x in more), dtype=np.int64, count=len(more))
+        i.append(np.repeat(which[full], cnt))
+        j.append(np.fromiter((q for x in more for q in x), dtype=np.int64, count=int(cnt.sum())))
+    return np.concatenate(i), np.concatenate(j)
 
 
 def angular_step(points, origin, sample: int = 5000) -> float:
