@@ -81,9 +81,30 @@ def _errors_of_poses(poses: dict, frame_T, truth: dict) -> dict:
     return {k: e[k] for k in ("max_position_m", "mean_position_m", "max_rotation_deg", "mean_rotation_deg")}
 
 
+def reference_seconds(repeats: int = 3) -> float:
+    """Seconds of a fixed single-threaded workload (a sort, k-d tree queries, small uniques: what
+    reconstruction spends its time on), best of ``repeats``: this machine's speed at the moment.
+    The same code's timings are comparable across runs only as far as this figure agrees (a shared
+    two-core machine here varies by more than 1.5x from hour to hour)."""
+    from scipy.spatial import cKDTree
+    rng = np.random.default_rng(0)
+    a, pts = rng.random(3_000_000), rng.random((200_000, 3))
+    keys = [rng.integers(0, 1 << 40, 40_000) for _ in range(20)]
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        np.sort(a)
+        cKDTree(pts).query(pts[:50_000], k=4)
+        for k in keys:
+            np.unique(k)
+        best = min(best, time.perf_counter() - t)
+    return round(best, 3)
+
+
 def bench_room(room: str, data: Path, say) -> dict:
     session, clouds = ensure_data(room, data, say)
     out = data / room / "scene"
+    reference = reference_seconds()
     t0 = time.perf_counter()
     summary = reconstruct([clouds], out, force=True, progress=None)
     total = time.perf_counter() - t0
@@ -97,7 +118,7 @@ def bench_room(room: str, data: Path, say) -> dict:
     tree = _errors_of_poses(dict(zip(names, align["tree_poses"])), F, truth)
     graph = _errors_of_poses(dict(zip(names, align["poses"])), F, truth)
     st = summary["stages"]
-    res = {"room": room, "scans": len(names), "seconds": {"total": round(total, 2),
+    res = {"room": room, "scans": len(names), "reference_s": reference, "seconds": {"total": round(total, 2),
                                                           **{k: v["seconds"] for k, v in st.items()}},
            "align_seconds": align["seconds"], "poses_tree": tree, "poses_graph": graph,
            "suspicious": align["suspicious"],
@@ -219,7 +240,10 @@ def main(argv=None) -> int:
               f"{len(o['split'])}  rest {rest.get('rest_max_displacement_mm', float('nan')):.3f}  floor "
               + (f"{100 * fl['colour_raw']:.1f} -> {100 * fl['colour_final']:.1f} % ({100 * fl['colour_reference']:.1f})"
                  if fl.get("measurable", True) else f"n/a ({fl.get('reason')})")
-              + f"  objects stage {r['seconds'].get('objects', 0):.1f} s")
+              + f"  objects stage {r['seconds'].get('objects', 0):.1f} s"
+              + (f" (patches {os_.get('patch_extraction', 0):.1f} + linking {os_.get('stability_linking', 0):.1f} + "
+                 f"models {os_.get('object_models', 0):.1f})" if (os_ := r.get("objects_seconds")) else "")
+              + f"; reference workload {r.get('reference_s', float('nan')):.2f} s")
     if "pcl_room_pair" in results:
         p = results["pcl_room_pair"]
         print(f"PCL room pair: fitness {p['fitness']:.3f}, rmse {100 * p['rmse_m']:.2f} cm; yaw {p['yaw_rad']:.4f} rad "
