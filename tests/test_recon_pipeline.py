@@ -259,6 +259,26 @@ def test_patches_made_in_worker_processes_are_the_serial_ones(tiny3, recon):
         assert m.mass == n.mass and m.colliders["aabb_union"] == n.colliders["aabb_union"]
 
 
+def test_workers_run_the_meanwhile_here_and_pass_its_error_on():
+    import quake_addon.recon.pipeline as pipeline
+    got, calls = {}, []
+    workers = pipeline._Workers(lambda _: None)
+    try:
+        workers.run("powers", pow, [(2, 3), (3, 2)], got.__setitem__, meanwhile=lambda: calls.append("plots"))
+        assert got == {0: 8, 1: 9} and calls == ["plots"]
+
+        def full_disk():
+            raise OSError("No space left on device")
+        with pytest.raises(OSError, match="No space left"):      # not taken for the workers failing
+            workers.run("powers", pow, [(2, 2)], got.__setitem__, meanwhile=full_disk)
+        assert workers.pool is None                               # stopped, not left running
+        calls.clear()
+        workers.run("powers", pow, [(5, 2)], got.__setitem__, meanwhile=lambda: calls.append("plots"))
+        assert calls == ["plots"] and got[0] == 8                 # no workers: the meanwhile still runs
+    finally:
+        workers.close()
+
+
 def test_a_second_process_that_breaks_leaves_the_shell_to_this_one(tiny3, recon, tmp_path, monkeypatch):
     import concurrent.futures
     from concurrent.futures import Future

@@ -238,23 +238,41 @@ class _Workers:
         self.run(what, fn, jobs, out.__setitem__)
         return [out[k] if k in out else fn(*job) for k, job in enumerate(jobs)]
 
-    def run(self, what: str, fn, jobs: Sequence[tuple], done: Callable[[int, object], None]) -> None:
+    def run(self, what: str, fn, jobs: Sequence[tuple], done: Callable[[int, object], None],
+            meanwhile: Callable[[], None] | None = None) -> None:
         """``fn(*job)`` for every job in the workers, ``done(k, result)`` for each as it comes back
-        (in order); the jobs not delivered when the workers fail are left to the caller."""
+        (in order); ``meanwhile()`` here while they work.  The jobs not delivered when the
+        workers fail are left to the caller."""
         from concurrent.futures.process import BrokenProcessPool
-        if self.pool is None:
-            return
+        futures: list = []
+        if self.pool is not None:
+            try:
+                with _thread_environment(SECOND_PROCESS_THREADS):  # the processes start on submit
+                    futures = [self.pool.submit(fn, *job) for job in jobs]
+            except (OSError, BrokenProcessPool) as e:
+                self._failed(what, e)
+                futures = []
+            except BaseException:
+                self.abandon()
+                raise
         try:
-            with _thread_environment(SECOND_PROCESS_THREADS):      # the processes start on submit
-                futures = [self.pool.submit(fn, *job) for job in jobs]
+            if meanwhile is not None:
+                meanwhile()
+        except BaseException:                           # its error is the caller's: stop the workers, pass it on
+            self.abandon()
+            raise
+        try:
             for k, fut in enumerate(futures):
                 done(k, fut.result())
         except (OSError, BrokenProcessPool) as e:
-            self.say(f"{what}: worker processes failed ({type(e).__name__}); the rest here")
-            self.close()
+            self._failed(what, e)
         except BaseException:                           # a job's error, an interrupt: stop the others now
             self.abandon()
             raise
+
+    def _failed(self, what: str, e: BaseException) -> None:
+        self.say(f"{what}: worker processes failed ({type(e).__name__}); the rest here")
+        self.close()
 
     def close(self) -> None:
         if self.pool is not None:
@@ -274,10 +292,11 @@ def _preload() -> int:
 
 
 def _scan_patches_of(scans, poses, frame: RoomFrame, params: ReconParams, say,
-                     workers: _Workers | None = None) -> list[list]:
+                     workers: _Workers | None = None, meanwhile: Callable[[], None] | None = None) -> list[list]:
     """Every scan's patches (3.3.5), in the scans' order: in the ``workers`` when there are (the
-    scans handed over without their cached panoramas), else here; what the workers did not
-    deliver is done here (the same result either way)."""
+    scans handed over without their cached panoramas; ``meanwhile()`` here while they work), else
+    here after ``meanwhile()``; what the workers did not deliver is done here (the same result
+    either way)."""
     t0 = time.perf_counter()
     found: list = [None] * len(scans)
 
@@ -287,7 +306,9 @@ def _scan_patches_of(scans, poses, frame: RoomFrame, params: ReconParams, say,
             f"{time.perf_counter() - t0:.1f} s)")
     if workers is not None:
         workers.run("patches", scan_patches, [(dataclasses.replace(scan), np.asarray(T), frame.polygon, frame.height,
-                                               params.patches) for scan, T in zip(scans, poses)], done)
+                                               params.patches) for scan, T in zip(scans, poses)], done, meanwhile)
+    elif meanwhile is not None:
+        meanwhile()
     for k, (scan, T) in enumerate(zip(scans, poses)):
         if found[k] is None:
             done(k, scan_patches(scan, T, frame.polygon, frame.height, params.patches))
@@ -313,7 +334,8 @@ def _model_cost(obj, params: ObjectParams) -> float:
     return min(cells, float(m.max_grid_cells)) + len(obj.points)
 
 
-def _object_models(objects, params: ReconParams, say, workers: _Workers | None = None) -> dict:
+def _object_models(objects, params: ReconParams, say, workers: _Workers | None = None,
+                   meanwhile: Callable[[], None] | None = None) -> dict:
     """Thesis 3.3.8 for every object (:func:`make_object_model`), the costliest first so that
     neither worker waits for the other at the end: in the ``workers`` when there are, else here
     in two threads (the fields, marching cubes and decimation mostly run outside the GIL).  Each
@@ -328,7 +350,9 @@ def _object_models(objects, params: ReconParams, say, workers: _Workers | None =
         say(f"objects: {order[k].id}: {len(order[k].points):,} points, {model.triangle_count} triangles "
             f"({len(models)}/{len(order)}, {time.perf_counter() - t0:.1f} s)")
     if workers is not None and len(order) > 1:
-        workers.run("objects", make_object_model, jobs, done)
+        workers.run("objects", make_object_model, jobs, done, meanwhile)
+    elif meanwhile is not None:
+        meanwhile()
     rest = [k for k, obj in enumerate(order) if obj.id not in models]
     with ThreadPoolExecutor(max_workers=max(1, min(2, os.cpu_count() or 1))) as pool:
         for k, model in zip(rest, pool.map(lambda k: make_object_model(*jobs[k]), rest)):
@@ -366,14 +390,15 @@ def _use_second_process(params: ReconParams, n_scans: int) -> bool:
 
 def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: ReconParams, say,
                    background: np.ndarray, after_patches: Callable[[], None] | None = None,
-                   workers: _Workers | None = None) -> dict:
+                   workers: _Workers | None = None, meanwhile: Callable[[], None] | None = None) -> dict:
     """Thesis 3.3.5 (patches per scan), 3.3.6 (stable clusters of all scans' patches), 3.3.8 (mesh,
     texture, collider, mass per object), written into ``OBJECTS/<key>/`` (a new folder per result,
     so the scene in place keeps its files until the new scene.json replaces it).  ``after_patches``
     is called once the patches are made (the lights and shell start beside the rest); ``workers``
-    make the patches and the models when given."""
+    make the patches and the models when given, ``meanwhile()`` runs here while they make the
+    patches (the plots of the stages before)."""
     t0 = time.perf_counter()
-    patches = [p for found in _scan_patches_of(scans, poses, frame, params, say, workers) for p in found]
+    patches = [p for found in _scan_patches_of(scans, poses, frame, params, say, workers, meanwhile) for p in found]
     t_patches = time.perf_counter() - t0
     if after_patches is not None:
         after_patches()
@@ -381,8 +406,8 @@ def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: 
     link = link_patches(patches, frame.polygon, frame.height, params.linking, progress=say)
     t_link = time.perf_counter() - t1
     t2 = time.perf_counter()
-    models = _object_models(link.objects, params, say, workers)
-    plots.plot_objects(link.objects, background, out / PLOTS / "objects.png")
+    models = _object_models(link.objects, params, say, workers,
+                            meanwhile=lambda: plots.plot_objects(link.objects, background, out / PLOTS / "objects.png"))
     folder = f"{OBJECTS}/{key[:12]}"
     staging = out / folder
     shutil.rmtree(staging, ignore_errors=True)
@@ -422,25 +447,33 @@ def _objects_stage(out: Path, key: str, scans, poses, frame: RoomFrame, params: 
 
 
 def _room_stages(scans, poses, polygon, height: float, lights: LightParams | None,
-                 shell: ShellTextureParams | None, progress) -> dict:
+                 shell: ShellTextureParams | None, progress, out: Path, shell_name: str | None) -> dict:
     """The stages that need only the aligned scans and the frame: the ceiling lights (3.3.4) when
-    ``lights``, the shell texture (3.3.7) when ``shell``; ``{stage: (result, seconds)}``."""
+    ``lights``, the shell texture (3.3.7) when ``shell``; ``{stage: (result, seconds)}``.  Their
+    files are written here too (the plots, the shell's mesh ``meshes/<shell_name>.ply`` and
+    texture ``textures/<shell_name>.png``), each atomically."""
+    polygon = np.asarray(polygon, dtype=np.float64)
     done = {}
     if lights is not None:
         t0 = time.perf_counter()
-        done["lights"] = (detect_lights(scans, poses, polygon, height, lights, progress=progress),
-                          time.perf_counter() - t0)
+        found = detect_lights(scans, poses, polygon, height, lights, progress=progress)
+        done["lights"] = (found, time.perf_counter() - t0)
+        plot_lights(found, polygon, out / PLOTS / "lights.png")
     if shell is not None:
         t0 = time.perf_counter()
-        done["shell"] = (texture_shell(scans, poses, polygon, height, shell, progress=progress),
-                         time.perf_counter() - t0)
+        st = texture_shell(scans, poses, polygon, height, shell, progress=progress)
+        done["shell"] = (st, time.perf_counter() - t0)
+        write_mesh(out, f"meshes/{shell_name}.ply", np.round(st.vertices, 6), st.faces, uv=st.uv)
+        write_texture_png(st, out / "textures" / f"{shell_name}.png")
+        plot_shell(st, out / PLOTS / "shell.png")
     return done
 
 
-def _room_stages_in_process(inputs, poses, polygon, height: float, lights, shell, loud: bool) -> dict:
+def _room_stages_in_process(inputs, poses, polygon, height: float, lights, shell, out: Path,
+                            shell_name: str | None, loud: bool) -> dict:
     """:func:`_room_stages` in a process of its own: the scans read again from ``inputs``."""
     return _room_stages(load_scan_inputs(inputs), poses, polygon, height, lights, shell,
-                        stderr_progress if loud else None)
+                        stderr_progress if loud else None, out, shell_name)
 
 
 #: thread pools of the second process (OpenBLAS, OpenMP): it shares the machine with this process,
@@ -474,9 +507,10 @@ class _RoomStagesJob:
     the same work runs here, serially."""
 
     def __init__(self, inputs, scans, poses, frame: RoomFrame, lights: LightParams | None,
-                 shell: ShellTextureParams | None, say, loud: bool, beside: bool):
+                 shell: ShellTextureParams | None, say, loud: bool, beside: bool, out: Path, shell_name: str | None):
         self.beside, self._done, self._pool, self._future = beside, None, None, None
         self._args = ([np.asarray(T) for T in poses], np.asarray(frame.polygon), float(frame.height), lights, shell)
+        self._outputs = (Path(out), shell_name)
         self._scans, self._say = scans, say
         if beside:
             import multiprocessing
@@ -484,7 +518,8 @@ class _RoomStagesJob:
             try:
                 self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
                 with _thread_environment(SECOND_PROCESS_THREADS):      # the process starts on submit
-                    self._future = self._pool.submit(_room_stages_in_process, inputs, *self._args, loud)
+                    self._future = self._pool.submit(_room_stages_in_process, inputs, *self._args, *self._outputs,
+                                                     loud)
                 say(f"{' and '.join(n for n, p in (('lights', lights), ('shell', shell)) if p is not None)}: "
                     "in a second process while the objects are made")
             except OSError as e:                        # no process to be had: do it here
@@ -498,7 +533,7 @@ class _RoomStagesJob:
             self._here()
 
     def _here(self) -> None:
-        self._done = _room_stages(self._scans, *self._args, self._say)
+        self._done = _room_stages(self._scans, *self._args, self._say, *self._outputs)
 
     def _shutdown(self) -> None:
         if self._pool is not None:
@@ -531,7 +566,8 @@ class _RoomStagesJob:
 
 def _objects(out: Path, frame: RoomFrame, params: ReconParams, align: AlignmentResult, scans, cache,
              summary: dict, say, shown, k_frame: str, k_align: str,
-             after_patches: Callable[[], None] | None = None, workers: _Workers | None = None) -> dict:
+             after_patches: Callable[[], None] | None = None, workers: _Workers | None = None,
+             meanwhile: Callable[[], None] | None = None) -> dict:
     """The objects stage (3.3.5-3.3.8), reused when its key matches; ``after_patches`` is called
     once the patches are made, or at once when the stage is reused."""
     t0 = time.perf_counter()
@@ -541,12 +577,14 @@ def _objects(out: Path, frame: RoomFrame, params: ReconParams, align: AlignmentR
     if cached is not None and (out / cached["folder"]).is_dir():
         objects = cached
         say(f"objects: unchanged, reusing {out / cached['folder']}")
+        if meanwhile is not None:
+            meanwhile()
         if after_patches is not None:
             after_patches()
     else:
         cached = None
         objects = _objects_stage(out, k_obj, scans, [frame.room_from_aligned @ W for W in align.poses],
-                                 frame, params, say, shown, after_patches, workers)
+                                 frame, params, say, shown, after_patches, workers, meanwhile)
         cache.put("objects", k_obj, objects)
     summary["stages"]["objects"] = {"reused": cached is not None, "seconds": round(time.perf_counter() - t0, 3),
                                     "metrics": {"objects": len(objects["objects"]),
@@ -612,7 +650,6 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
         merged, colours, scan_index = merge_scans(scans, align.poses, params.merged_sample_m)
         say(f"merge: {len(merged):,} points after a {100 * params.merged_sample_m:.0f} cm average "
             f"({time.perf_counter() - t0:.1f} s)")
-        plots.plot_similarity(align, out / PLOTS / "similarity.png")
 
         frame = None
         if STAGES.index(until) >= STAGES.index("frame"):
@@ -627,15 +664,19 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
                 cache.put("frame", k_frame, frame.to_dict())
             summary["stages"]["frame"] = {"reused": cached is not None,
                                           "seconds": round(time.perf_counter() - t0, 3), "metrics": frame.metrics}
-            plots.plot_room_frame(frame, out / PLOTS / "room_frame.png")
 
         F = frame.room_from_aligned if frame is not None else np.eye(4)
         shown = apply_transform(F, merged)
-        plots.plot_pose_tree(align, merged, out / PLOTS / "pose_tree.png", F,
-                             frame.polygon if frame is not None else None)
-        plots.plot_merged_cloud(shown, colours, scan_index, out / PLOTS / "merged_cloud.png", align.names)
-        write_ply(PointCloud(shown, colours), out / CACHE / "merged_cloud.ply",
-                  comment=f"quake reconstruct: merged cloud, {'room' if frame is not None else 'alignment'} frame")
+
+        def draw_and_write_the_cloud():
+            plots.plot_similarity(align, out / PLOTS / "similarity.png")
+            if frame is not None:
+                plots.plot_room_frame(frame, out / PLOTS / "room_frame.png")
+            plots.plot_pose_tree(align, merged, out / PLOTS / "pose_tree.png", F,
+                                 frame.polygon if frame is not None else None)
+            plots.plot_merged_cloud(shown, colours, scan_index, out / PLOTS / "merged_cloud.png", align.names)
+            write_ply(PointCloud(shown, colours), out / CACHE / "merged_cloud.ply",
+                      comment=f"quake reconstruct: merged cloud, {'room' if frame is not None else 'alignment'} frame")
 
         # lights and shell need only the alignment and the frame: in a second process beside linking
         # and the models when the objects are made there, else here before them
@@ -660,12 +701,15 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
                 shell_params = params.shell
         with_objects = frame is not None and STAGES.index(until) >= STAGES.index("objects")
         beside = _use_second_process(params, len(scans)) and with_objects
+        if not with_objects:                    # else while the workers make the patches
+            draw_and_write_the_cloud()
 
         def start_room_job():
             nonlocal room_job
             if light_params is not None or shell_params is not None:
                 room_job = _RoomStagesJob(inputs, scans, [frame.room_from_aligned @ W for W in align.poses], frame,
-                                          light_params, shell_params, say, progress is not None, beside)
+                                          light_params, shell_params, say, progress is not None, beside, out,
+                                          None if k_shell is None else f"room_shell_{k_shell[:12]}")
 
         stage_metrics: dict = {}
         objects = None
@@ -675,7 +719,8 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
             if with_objects:
                 # the patches first, on both cores; then the lights and shell beside linking and models
                 objects = _objects(out, frame, params, align, scans, cache, summary, say, shown, k_frame, k_align,
-                                   after_patches=start_room_job if beside else None, workers=workers)
+                                   after_patches=start_room_job if beside else None, workers=workers,
+                                   meanwhile=draw_and_write_the_cloud)
         except BaseException:
             if room_job is not None:            # an error here: the lights and shell are not wanted
                 room_job.abandon()
@@ -686,16 +731,12 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
             if "lights" in done:
                 lights, seconds = done["lights"]
                 cache.put("lights", k_lights, lights.to_dict())
-                plot_lights(lights, frame.polygon, out / PLOTS / "lights.png")
                 summary["stages"]["lights"] = {"reused": False, **where, "seconds": round(seconds, 3),
                                                "metrics": lights.metrics}
             if "shell" in done:
                 st, seconds = done["shell"]
                 shell = {"mesh": f"meshes/room_shell_{k_shell[:12]}.ply",
                          "texture": f"textures/room_shell_{k_shell[:12]}.png", "metrics": st.metrics}
-                write_mesh(out, shell["mesh"], np.round(st.vertices, 6), st.faces, uv=st.uv)
-                write_texture_png(st, out / shell["texture"])
-                plot_shell(st, out / PLOTS / "shell.png")
                 cache.put("shell", k_shell, shell)
                 summary["stages"]["shell"] = {"reused": False, **where, "seconds": round(seconds, 3),
                                               "metrics": shell["metrics"]}
