@@ -275,14 +275,11 @@ class _Workers:
         self.close()
 
     def close(self) -> None:
-        if self.pool is not None:
-            self.pool.shutdown(wait=True, cancel_futures=True)
-            self.pool = None
+        self.pool = _close_pool(self.pool)
 
     def abandon(self) -> None:
         """Stop the workers at once (their work is not wanted)."""
-        _terminate_pool(self.pool)
-        self.pool = None
+        self.pool = _terminate_pool(self.pool)
 
 
 def _preload() -> int:
@@ -360,8 +357,14 @@ def _object_models(objects, params: ReconParams, say, workers: _Workers | None =
     return models
 
 
+def _close_pool(pool) -> None:
+    """Shut a process pool down when its work is done (None: nothing to do); returns None."""
+    if pool is not None:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _terminate_pool(pool) -> None:
-    """Stop a process pool's workers at once (their work is not wanted)."""
+    """Stop a process pool's workers at once (their work is not wanted); returns None."""
     if pool is None:
         return
     for proc in list((getattr(pool, "_processes", None) or {}).values()):
@@ -536,14 +539,11 @@ class _RoomStagesJob:
         self._done = _room_stages(self._scans, *self._args, self._say, *self._outputs)
 
     def _shutdown(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+        self._pool = _close_pool(self._pool)
 
     def abandon(self) -> None:
         """Stop the second process now (this process failed; its work is not wanted)."""
-        _terminate_pool(self._pool)
-        self._pool = None
+        self._pool = _terminate_pool(self._pool)
         self._future = None
 
     def result(self) -> dict:
