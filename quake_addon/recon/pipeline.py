@@ -211,9 +211,9 @@ def _write_scene(out: Path, scans: Sequence[ScanInput], align: AlignmentResult, 
 
 
 class _Workers:
-    """Two spawned worker processes for the objects stage's independent jobs: the scans' patches,
-    then the objects' models (each job's result depends on its inputs alone, so it is the same
-    wherever it runs).  Spawned, not forked (the parent's thread pools do not survive a fork),
+    """Two spawned worker processes for one reconstruction's independent jobs: d_inv's halves of the
+    rotations, the scans' patches, the objects' models (each job's result depends on its inputs
+    alone, so it is the same wherever it runs).  Spawned, not forked (the parent's thread pools do not survive a fork),
     each with one thread per pool (:data:`SECOND_PROCESS_THREADS`: two processes share the two
     cores); the processes start with the first jobs and stay for the next ones.  When none can be
     started, or one dies, :meth:`run` leaves the jobs it could not finish to the caller."""
@@ -225,7 +225,7 @@ class _Workers:
         try:
             self.pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
         except OSError as e:
-            say(f"no worker processes ({e}); the objects stage here")
+            say(f"no worker processes ({e}); their work here")
 
     def warm(self) -> None:
         """Start the processes now, each importing the reconstruction (while this one reads and
