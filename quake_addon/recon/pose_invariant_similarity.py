@@ -139,13 +139,15 @@ def centre_of(points: np.ndarray, percentile: float = 0.5, sample: int = 8000) -
 
 def similarity_block(samples, first: int, stop: int, params: SimilarityParams = SimilarityParams()):
     """Eq. 3.6 for every pair (i < j) and the rotations k = first .. stop - 1 of the second cloud
-    (Eq. 3.10, 3.12): ``(d (n, n, m), common voxels (n, n, m), centres (n, m, 3))`` with m = stop -
-    first and ``centres[j, k]`` the centre of cloud j's k-th rotated copy (Eq. 3.11).  ``samples``:
+    (Eq. 3.10, 3.12): ``(d (n, n, m), common voxels (n, n, m), centres (n, m, 3), base centres
+    (n, 3), base voxels (n,))`` with m = stop - first, ``centres[j, k]`` the centre of cloud j's
+    k-th rotated copy (Eq. 3.11) and the unrotated clouds' centres and voxel counts.  ``samples``:
     the clouds as :func:`downsample` gave them.  Blocks of rotations are independent: the worker
     processes split them (their results are tiny, the binned copies are not)."""
     n, m, s = len(samples), stop - first, params.voxel_m
     R = rot_z_batch(2.0 * np.pi * np.arange(first + 1, stop + 1) / params.k_rot)       # k = 1..k_rot
-    base = [voxel_features(p - centre_of(p, params.bbox_percentile), nn, c, s) for p, nn, c in samples]
+    base_centre = np.array([centre_of(p, params.bbox_percentile) for p, _, _ in samples]).reshape(n, 3)
+    base = [voxel_features(p - ci, nn, c, s) for (p, nn, c), ci in zip(samples, base_centre)]
     d = np.full((n, n, m), np.inf)
     common = np.zeros((n, n, m), dtype=np.int64)
     centres = np.zeros((n, m, 3))
@@ -156,7 +158,7 @@ def similarity_block(samples, first: int, stop: int, params: SimilarityParams = 
             fjk = voxel_features(pk - centres[j, k], nk, c, s)
             for i in range(j):
                 d[i, j, k], common[i, j, k] = similarity_distance(base[i], fjk, params)
-    return d, common, centres
+    return d, common, centres, base_centre, np.array([len(b.keys) for b in base], dtype=np.int64)
 
 
 def similarity_matrix(clouds, params: SimilarityParams = SimilarityParams(), progress=None, workers=None):
@@ -185,14 +187,14 @@ def similarity_matrix(clouds, params: SimilarityParams = SimilarityParams(), pro
     centres = np.concatenate([b[2] for b in blocks], axis=1)
     if progress:
         progress(f"similarity: {n} clouds x {K} rotations binned and compared")
-    base_centre = [centre_of(p, params.bbox_percentile) for p, _, _ in samples]
+    base_centre, base_voxels = blocks[0][3], blocks[0][4]
     D = np.full((n, n), np.inf)
     T = np.tile(np.eye(4), (n, n, 1, 1))
     M = np.zeros((n, n), dtype=np.int64)
     candidates: dict[tuple[int, int], list[np.ndarray]] = {}
     for i in range(n):
         ci = base_centre[i]
-        D[i, i], M[i, i] = 0.0, len(voxel_features(samples[i][0] - ci, samples[i][1], None, params.voxel_m).keys)
+        D[i, i], M[i, i] = 0.0, base_voxels[i]
         for j in range(i + 1, n):
             dk, mk = dist[i, j], common[i, j]
             order = [k for k in np.argsort(dk, kind="stable") if np.isfinite(dk[k])]
