@@ -680,7 +680,7 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
 
         # lights and shell need only the alignment and the frame: in a second process beside linking
         # and the models when the objects are made there, else here before them
-        lights = shell = room_job = light_params = shell_params = k_lights = k_shell = None
+        lights = shell = room_job = light_params = shell_params = k_lights = k_shell = shell_name = None
         if frame is not None and STAGES.index(until) >= STAGES.index("lights"):
             k_lights = _key("lights", RECON_VERSION, dataclasses.asdict(params.lights), k_frame, k_align)
             cached = cache.get("lights", k_lights)
@@ -692,6 +692,7 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
                 light_params = params.lights
         if frame is not None and STAGES.index(until) >= STAGES.index("shell"):
             k_shell = _key("shell", RECON_VERSION, dataclasses.asdict(params.shell), k_frame, k_align)
+            shell_name = f"room_shell_{k_shell[:12]}"          # its mesh's and texture's file names
             cached = cache.get("shell", k_shell)
             if cached is not None and all((out / cached[k]).exists() for k in ("mesh", "texture")):
                 shell = cached
@@ -709,7 +710,7 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
             if light_params is not None or shell_params is not None:
                 room_job = _RoomStagesJob(inputs, scans, [frame.room_from_aligned @ W for W in align.poses], frame,
                                           light_params, shell_params, say, progress is not None, beside, out,
-                                          None if k_shell is None else f"room_shell_{k_shell[:12]}")
+                                          shell_name)
 
         stage_metrics: dict = {}
         objects = None
@@ -735,8 +736,8 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
                                                "metrics": lights.metrics}
             if "shell" in done:
                 st, seconds = done["shell"]
-                shell = {"mesh": f"meshes/room_shell_{k_shell[:12]}.ply",
-                         "texture": f"textures/room_shell_{k_shell[:12]}.png", "metrics": st.metrics}
+                shell = {"mesh": f"meshes/{shell_name}.ply", "texture": f"textures/{shell_name}.png",
+                         "metrics": st.metrics}
                 cache.put("shell", k_shell, shell)
                 summary["stages"]["shell"] = {"reused": False, **where, "seconds": round(seconds, 3),
                                               "metrics": shell["metrics"]}
