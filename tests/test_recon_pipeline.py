@@ -309,6 +309,25 @@ def test_a_second_process_that_breaks_leaves_the_shell_to_this_one(tiny3, recon,
     assert (recon[0] / a).read_bytes() == (out / a).read_bytes()
 
 
+def test_a_script_without_a_main_guard_does_not_hang(tiny3, recon, tmp_path):
+    # the workers import the script again; their reconstruct() of the same folder used to wait
+    # for the lock the parent holds while the parent waited for them
+    out = tmp_path / "scene"
+    shutil.copytree(recon[0], out)
+    (out / "recon" / "objects.json").unlink()           # the patches and models: worker jobs
+    script = tmp_path / "unguarded.py"
+    script.write_text(f"import sys\nsys.path.insert(0, {str(ROOT)!r})\n"
+                      "from quake_addon.recon.pipeline import reconstruct\n"
+                      f"reconstruct([{str(tiny3[1])!r}], {str(out)!r})\n")
+    try:
+        run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600)
+    except subprocess.TimeoutExpired:
+        pytest.fail("a reconstruction called outside `if __name__ == '__main__':` hangs")
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "worker processes failed" in run.stderr and "if __name__" in run.stderr
+    assert _comparable(out / "scene.json")["objects"] == _comparable(recon[0] / "scene.json")["objects"]
+
+
 def test_an_error_in_the_objects_stage_stops_the_second_process(tiny3, recon, tmp_path, monkeypatch):
     import multiprocessing
 

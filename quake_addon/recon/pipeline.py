@@ -594,6 +594,18 @@ def _objects(out: Path, frame: RoomFrame, params: ReconParams, align: AlignmentR
 
 
 # ---------------------------------------------------------------------------------- the stages
+def _refuse_while_a_worker_starts() -> None:
+    """A spawned worker imports the main script again; a script that calls :func:`reconstruct`
+    outside ``if __name__ == "__main__":`` would have the worker start a second reconstruction of
+    the same folder, which waits for the folder's lock that its parent holds while the parent waits
+    for the worker: a hang.  Refused at once instead (the parent then does the workers' jobs)."""
+    import multiprocessing
+    if getattr(multiprocessing.current_process(), "_inheriting", False):
+        raise ReconError("reconstruct() was called while a worker process imported the main script: "
+                         "call it under `if __name__ == \"__main__\":` (the worker processes import the "
+                         "script again); this run's work is done without them")
+
+
 def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParams = ReconParams(),
                 force: bool = False, progress: Callable[[str], None] | None = stderr_progress) -> dict:
     """Run the stages up to ``until`` on the scans named by ``inputs`` into ``out_dir`` (module docstring).
@@ -603,6 +615,7 @@ def reconstruct(inputs, out_dir, *, until: str | None = None, params: ReconParam
     ``OUT/recon/summary.json``): per stage whether it was reused, its seconds and metrics; the
     scene path when one was written.
     """
+    _refuse_while_a_worker_starts()
     until = STAGES[-1] if until is None else until
     if until not in STAGES:
         raise ReconError(f"--until must be one of {', '.join(STAGES)}, got {until!r}")
