@@ -320,7 +320,7 @@ def test_a_script_without_a_main_guard_does_not_hang(tiny3, recon, tmp_path):
                       "from quake_addon.recon.pipeline import reconstruct\n"
                       f"reconstruct([{str(tiny3[1])!r}], {str(out)!r})\n")
     try:
-        run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600)
+        run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
     except subprocess.TimeoutExpired:
         pytest.fail("a reconstruction called outside `if __name__ == '__main__':` hangs")
     assert run.returncode == 0, run.stderr[-2000:]
